@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/bench_plant.py
 
 Same FMU (FMI 2), same 10 s at a 1 ms communication step, same 3 degree fall. Ratios are to
-the fast path (cosim.plant.Plant.step: raw ctypes on preallocated buffers).
+the fast path (cosim.plant.fmu_plant.Plant.step: raw ctypes on preallocated buffers).
 """
 
 from __future__ import annotations
@@ -15,9 +15,9 @@ from _timing import best_of, table
 from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi2 import FMU2Slave
 
-from cosim.fmu_build import ensure_fmu
-from cosim.fmu_variables import BY_NAME, OUTPUT_NAMES
-from cosim.plant import Plant
+from cosim.plant.fmu_build import ensure_fmu
+from cosim.plant.fmu_plant import Plant
+from cosim.plant.fmu_variables import BY_NAME, OUTPUT_NAMES
 from rig.plant_params import PlantParams
 
 STEPS, STEP_S = 10_000, 1e-3

@@ -32,16 +32,16 @@ from typing import Any
 
 import can
 
-from cosim.episode import EpisodeConfig
-from rig.bus_config import BusOptions
-from rig.design import lqr_gains
-from rig.launcher import run_realtime_processes
-from rig.linear_model import LinearModel
-from rig.loop_delay import LatencyStats
-from rig.mcap_read import read_frames
-from rig.protocol import CobId
+from cosim.virtual.episode import EpisodeConfig
+from rig.bus.config import BusOptions
+from rig.bus.vcan import kernel_has_can, vcan_down, vcan_up
+from rig.canopen.protocol import CobId
+from rig.cli.launcher import run_realtime_processes
+from rig.control.design import lqr_gains
+from rig.control.linear_model import LinearModel
+from rig.logs.loop_delay import LatencyStats
+from rig.logs.reader import read_frames
 from rig.rig_config import COMMAND_IDS, FEEDBACK_IDS, ControllerConfig, RigConfig
-from rig.vcan import kernel_has_can, vcan_down, vcan_up
 
 PERIOD_S = RigConfig().control_period_ns * 1e-9  # the rig's default, 5 ms
 SYNC, COMMAND = int(CobId.SYNC), COMMAND_IDS[0]
@@ -134,7 +134,7 @@ def main() -> None:
         rig = rig_run(args.channel, args.duration, args.delay)
     finally:
         vcan_down(args.channel)
-    pacing, late = rig.pacing, rig.pacing["lateness"]
+    pacing, late = rig.realtime.pacing, rig.realtime.pacing["lateness"]
     print(f"vcan {args.channel}, netem {args.delay * 1e3:g} ms on 0x201, {args.duration:g} s "
           f"each; rig held the pendulum: {rig.held}")
     print(f"\nSYNC period jitter |interval - {PERIOD_S * 1e3:g} ms| between kernel rx "

@@ -14,10 +14,10 @@ from pathlib import Path
 
 from _timing import best_of, table
 
-from cosim.episode import EpisodeConfig, run_episode
-from cosim.plant import Plant
-from rig.design import lqr_gains
-from rig.linear_model import LinearModel
+from cosim.plant.fmu_plant import Plant
+from cosim.virtual.episode import EpisodeConfig, run_episode
+from rig.control.design import lqr_gains
+from rig.control.linear_model import LinearModel
 from rig.plant_params import PlantParams
 from rig.rig_config import ControllerConfig
 

@@ -19,10 +19,10 @@ from pathlib import Path
 
 from _timing import table
 
-from cosim.episode import EpisodeConfig
-from rig.paper_model import tune_paper
+from cosim.studies.paper_model import tune_paper
+from cosim.virtual.episode import EpisodeConfig
 from rig.rig_config import ControllerConfig
-from rig.tuner import TuningSpec, tune_on_rig
+from rig.tuning.tuner import TuningSpec, tune_on_rig
 
 PAPER_TIMES_S = (3.928, 4.03, 11.073860)  # Table II, for its three delays
 

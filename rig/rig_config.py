@@ -11,8 +11,8 @@ import math
 from dataclasses import asdict, dataclass, field, replace
 from typing import Literal
 
+from rig.canopen.protocol import CobId, Scaling
 from rig.errors import ConfigError
-from rig.protocol import CobId, Scaling
 
 # The command path: frames from the controller to the drive. The feedback path: the TPDOs.
 COMMAND_IDS: tuple[int, ...] = (int(CobId.DRIVE_RPDO1),)

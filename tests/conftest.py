@@ -12,9 +12,9 @@ sys.path.insert(0, str(Path(__file__).parent))  # the reference models beside th
 
 from rig_run import make_rig_log
 
-from cosim.episode import EpisodeResult
-from cosim.fmu_build import ensure_fmu
-from cosim.plant import Plant
+from cosim.plant.fmu_build import ensure_fmu
+from cosim.plant.fmu_plant import Plant
+from cosim.virtual.episode import EpisodeResult
 
 
 @pytest.fixture(scope="session")

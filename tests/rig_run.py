@@ -6,11 +6,11 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from cosim.episode import EpisodeConfig, EpisodeResult, run_episode
-from cosim.plant import Plant
-from rig.design import lqr_gains
-from rig.linear_model import LinearModel
-from rig.mcap_read import read_metadata, read_topic
+from cosim.plant.fmu_plant import Plant
+from cosim.virtual.episode import EpisodeConfig, EpisodeResult, run_episode
+from rig.control.design import lqr_gains
+from rig.control.linear_model import LinearModel
+from rig.logs.reader import read_metadata, read_topic
 
 LQR = lqr_gains(LinearModel.upright())
 CONTROLLER = LQR.controller()

@@ -13,8 +13,8 @@ import sys
 import pytest
 from uml_harness import REPO, UmlUnavailableError, run_in_uml
 
+from rig.bus.vcan import kernel_has_can, vcan_up
 from rig.errors import BusError, ConfigError
-from rig.vcan import kernel_has_can, vcan_up
 
 TIMEOUT_S = float(os.environ.get("DIP_RIG_UML_TIMEOUT_S", "600"))
 _SUMMARY = re.compile(r"^=+ (.+) in [\d.]+s", re.MULTILINE)

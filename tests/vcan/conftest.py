@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from rig.vcan import kernel_has_can, vcan_down
+from rig.bus.vcan import kernel_has_can, vcan_down
 
 _HERE = Path(__file__).parent
 

@@ -21,16 +21,16 @@ import can
 import pytest
 from rig_run import CONTROLLER, THETA1_AGREEMENT_DEG, real_vs_virtual_theta1
 
-from cosim.episode import EpisodeConfig
-from rig.bus_config import BusOptions
-from rig.cli import main
+from cosim.virtual.episode import EpisodeConfig
+from rig.bus.config import BusOptions
+from rig.bus.vcan import kernel_has_can, vcan_down
+from rig.cli.launcher import RealtimeRun, run_realtime_processes
+from rig.cli.main import main
 from rig.errors import LogFormatError
-from rig.launcher import RealtimeRun, run_realtime_processes
-from rig.log_config import read_logged_config
-from rig.mcap_read import frame_latencies_ns, read_frames, read_metadata, recover
-from rig.replay_check import check_controller
+from rig.logs.reader import frame_latencies_ns, read_frames, read_metadata, recover
+from rig.logs.run_config import read_logged_config
+from rig.replay.check import check_controller
 from rig.rig_config import RigConfig
-from rig.vcan import kernel_has_can, vcan_down
 
 pytestmark = pytest.mark.vcan
 
@@ -160,12 +160,12 @@ Spawn = Callable[..., "subprocess.Popen[str]"]
 
 @pytest.fixture
 def spawn() -> Iterator[Spawn]:
-    """Starts ``python -m rig.cli ARGS`` in a session of its own; whatever still runs when the
+    """Starts ``python -m rig.cli.main ARGS`` in a session of its own; whatever still runs when the
     test ends (one that failed half-way) is killed with its whole process group."""
     started: list[subprocess.Popen[str]] = []
 
     def start(*argv: str) -> subprocess.Popen[str]:
-        proc = subprocess.Popen([sys.executable, "-m", "rig.cli", *argv], cwd=REPO,
+        proc = subprocess.Popen([sys.executable, "-m", "rig.cli.main", *argv], cwd=REPO,
                                 stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True, start_new_session=True)
         started.append(proc)

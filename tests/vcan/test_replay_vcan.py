@@ -7,10 +7,10 @@ from pathlib import Path
 import can
 import pytest
 
-from rig.frames import Frame, TimedFrame
-from rig.mcap_log import RunLogWriter
-from rig.replay import ReplayOptions, replay
-from rig.vcan import vcan_up
+from rig.bus.frames import Frame, TimedFrame
+from rig.bus.vcan import vcan_up
+from rig.logs.writer import RunLogWriter
+from rig.replay.player import ReplayOptions, replay
 
 pytestmark = pytest.mark.vcan
 
@@ -62,7 +62,7 @@ def test_replay_onto_vcan_keeps_every_frame_and_its_timing(vcan_channel: str,
 
 def test_replay_cli_defaults_to_socketcan(vcan_channel: str, tmp_path: Path,
                                           capsys: pytest.CaptureFixture[str]) -> None:
-    from rig.cli import main
+    from rig.cli.main import main
 
     rig_like_log(tmp_path / "run.mcap")
     vcan_up(vcan_channel, verify=False)

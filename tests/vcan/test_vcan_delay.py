@@ -9,7 +9,7 @@ import time
 import can
 import pytest
 
-from rig.vcan import TPDO1_ID, VcanStatus, vcan_down, vcan_up
+from rig.bus.vcan import TPDO1_ID, VcanStatus, vcan_down, vcan_up
 
 pytestmark = pytest.mark.vcan
 

@@ -1,0 +1,207 @@
+"""The simulated CANopen devices that put the plant on the bus: one drive, two encoders.
+
+They are what real hardware replaces: a CiA 402 drive in cyclic synchronous torque mode that
+reports cart position and velocity through its motor encoder and belt pulley, and two CiA 406
+encoders on the pendulum joints. Each answers SYNC with its TPDO, sampled at the moment SYNC
+arrives and quantized to whole counts as the real sensor would be.
+"""
+
+from __future__ import annotations
+
+import random
+from typing import Protocol
+
+from rig.bus.frames import Frame
+from rig.bus.node import Node
+from rig.canopen.cia402 import PowerStateMachine
+from rig.canopen.protocol import (
+    HEARTBEAT_BASE,
+    CobId,
+    EmcyCode,
+    NmtCommand,
+    NmtState,
+    NodeId,
+    decode_nmt,
+    decode_rpdo1,
+    encode_drive_tpdo1,
+    encode_drive_tpdo2,
+    encode_emcy,
+    encode_encoder_tpdo1,
+    encode_heartbeat,
+    error_register_for,
+)
+from rig.rig_config import RigConfig
+
+_SYNC, _NMT, _RPDO1 = int(CobId.SYNC), int(CobId.NMT), int(CobId.DRIVE_RPDO1)
+_CONTROLLER_HB = int(CobId.CONTROLLER_HEARTBEAT)
+_DRIVE_TPDO1, _DRIVE_TPDO2 = int(CobId.DRIVE_TPDO1), int(CobId.DRIVE_TPDO2)
+
+
+class PlantAccess(Protocol):
+    """What the plant-side nodes may do to the plant, at the current time of the run."""
+
+    def plant_state(self) -> tuple[float, float, float, float, float, float]:
+        """[x, theta1, theta2, dx, dtheta1, dtheta2] now (m, rad, m/s, rad/s)."""
+
+    def set_force(self, force_n: float) -> None:
+        """Force on the cart from now on, N."""
+
+    def at_limit(self) -> bool:
+        """Whether the cart rests against an end stop."""
+
+
+class _CanOpenDevice(Node):
+    """NMT slave behaviour shared by the devices: boot-up, heartbeat, start/stop."""
+
+    node_id: int = 0
+
+    def __init__(self, rig: RigConfig) -> None:
+        super().__init__()
+        self.rig = rig
+        self.nmt_state = NmtState.PRE_OPERATIONAL
+        self._hb = Frame(HEARTBEAT_BASE + self.node_id, b"")
+
+    def start(self, now_ns: int) -> None:
+        self.port.send(self._hb._replace(data=encode_heartbeat(NmtState.BOOT_UP)))
+        self.port.arm_timer(now_ns + self.rig.heartbeat_period_ns, "heartbeat")
+
+    def on_timer(self, tag: str, now_ns: int) -> None:
+        if tag == "heartbeat":
+            self.send_heartbeat()
+            self.port.arm_timer(now_ns + self.rig.heartbeat_period_ns, "heartbeat")
+
+    def send_heartbeat(self, state: NmtState | None = None) -> None:
+        """Report the NMT state (first changed to ``state``, when given) in a heartbeat."""
+        if state is not None:
+            self.nmt_state = state
+        self.port.send(self._hb._replace(data=encode_heartbeat(self.nmt_state)))
+
+    def handle_nmt(self, data: bytes) -> None:
+        command, target = decode_nmt(data)
+        if target not in (0, self.node_id):
+            return
+        if command == NmtCommand.START:
+            self.nmt_state = NmtState.OPERATIONAL
+        elif command == NmtCommand.STOP:
+            self.nmt_state = NmtState.STOPPED
+        elif command == NmtCommand.ENTER_PRE_OPERATIONAL:
+            self.nmt_state = NmtState.PRE_OPERATIONAL
+
+
+class SimulatedDrive(_CanOpenDevice):
+    """Servo drive + belt: torque in, cart force out; position/velocity from the motor encoder."""
+
+    name = "drive"
+    node_id = NodeId.DRIVE
+    accepts = frozenset({_SYNC, _NMT, _RPDO1, _CONTROLLER_HB})
+
+    def __init__(self, rig: RigConfig, plant: PlantAccess) -> None:
+        super().__init__(rig)
+        self.plant = plant
+        self.power = PowerStateMachine()
+        self.power.initialise()
+        s = rig.scaling
+        self._to_inc, self._to_inc_s = s.cart_position_to_increments, s.cart_velocity_to_increments
+        self._saturate, self._to_force = s.saturate_torque_permille, s.torque_permille_to_force
+        self._torque = 0  # torque actual, per mille
+        self._latched: int | None = None  # target waiting for the next SYNC (apply_at_sync)
+        self._last_controller_hb: int | None = None
+        self.commands = 0
+        self.heartbeat_lost = False
+
+    def start(self, now_ns: int) -> None:
+        super().start(now_ns)
+        self.port.arm_timer(now_ns + self.rig.heartbeat_timeout_ns, "watchdog")
+
+    def on_frame(self, frame: Frame, now_ns: int) -> None:
+        cid = frame.can_id
+        if cid == _SYNC:
+            if self.nmt_state != NmtState.OPERATIONAL:
+                return
+            if self._latched is not None:
+                self._apply(self._latched)
+                self._latched = None
+            x, _, _, dx, _, _ = self.plant.plant_state()
+            self.power.internal_limit_active = self.plant.at_limit()
+            send = self.port.send
+            send(Frame(_DRIVE_TPDO1, encode_drive_tpdo1(self.power.statusword, self._to_inc(x))))
+            send(Frame(_DRIVE_TPDO2, encode_drive_tpdo2(self._to_inc_s(dx), self._torque)))
+        elif cid == _RPDO1:
+            controlword, target = decode_rpdo1(frame.data)
+            self.commands += 1
+            self.power.apply_controlword(controlword)
+            if self.rig.apply_at_sync:
+                self._latched = target
+            else:
+                self._apply(target)
+        elif cid == _CONTROLLER_HB:
+            self._last_controller_hb = now_ns
+        else:
+            self.handle_nmt(frame.data)
+
+    def _apply(self, target_permille: int) -> None:
+        torque = self._saturate(target_permille) if self.power.torque_enabled else 0
+        if torque != self._torque:
+            self._torque = torque
+            self.plant.set_force(self._to_force(torque))
+
+    def on_timer(self, tag: str, now_ns: int) -> None:
+        if tag != "watchdog":
+            super().on_timer(tag, now_ns)
+            return
+        last = self._last_controller_hb
+        if last is None or now_ns - last >= self.rig.heartbeat_timeout_ns:
+            if not self.heartbeat_lost and self.power.torque_enabled:
+                self.heartbeat_lost = True  # the controller is gone: stop pushing the cart
+                code = EmcyCode.HEARTBEAT
+                self.port.send(Frame(int(CobId.DRIVE_EMCY),
+                                     encode_emcy(code, error_register_for(code))))
+                self.power.quick_stop()
+                self._apply(0)
+                self.power.quick_stop_complete()
+        self.port.arm_timer(now_ns + self.rig.heartbeat_timeout_ns // 5, "watchdog")
+
+    def summary(self) -> dict[str, object]:
+        return {"drive_commands": self.commands, "drive_state": self.power.state.name,
+                "heartbeat_lost": self.heartbeat_lost}
+
+
+class SimulatedEncoder(_CanOpenDevice):
+    """A joint encoder: angle and speed in counts, sampled at SYNC.
+
+    The upper encoder sits on the joint between the links, so with ``upper_encoder =
+    "relative"`` it measures theta2 - theta1, as a real one would.
+    """
+
+    accepts = frozenset({_SYNC, _NMT})
+
+    def __init__(self, rig: RigConfig, plant: PlantAccess, *, upper: bool) -> None:
+        self.node_id = NodeId.ENC_UPPER if upper else NodeId.ENC_LOWER
+        self.name = "encoder_upper" if upper else "encoder_lower"
+        super().__init__(rig)
+        self.plant = plant
+        self._upper = upper
+        self._relative = upper and rig.upper_encoder == "relative"
+        self._tpdo = int(CobId.ENC_UPPER_TPDO1 if upper else CobId.ENC_LOWER_TPDO1)
+        s = rig.scaling
+        self._counts, self._counts_s = s.angle_to_counts, s.angular_velocity_to_counts
+        self._noise = rig.encoder_noise_counts
+        # one stream per node, derived from the run's seed: reproducible and independent
+        self._rng = random.Random(f"{rig.seed}:{self.name}")
+
+    def on_frame(self, frame: Frame, now_ns: int) -> None:
+        if frame.can_id != _SYNC:
+            self.handle_nmt(frame.data)
+            return
+        if self.nmt_state != NmtState.OPERATIONAL:
+            return
+        _, th1, th2, _, w1, w2 = self.plant.plant_state()
+        if self._upper:
+            angle, rate = (th2 - th1, w2 - w1) if self._relative else (th2, w2)
+        else:
+            angle, rate = th1, w1
+        if self._noise:
+            angle += self._rng.gauss(0.0, self._noise) / self.rig.scaling.angle_counts_per_rev \
+                * 6.283185307179586
+        self.port.send(Frame(self._tpdo, encode_encoder_tpdo1(self._counts(angle),
+                                                              self._counts_s(rate))))

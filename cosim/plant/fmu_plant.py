@@ -1,0 +1,269 @@
+"""The plant FMU behind one small interface, loaded once and reused for many episodes.
+
+Call sequence::
+
+    plant = Plant()                       # loads the FMU (dlopen, ~1 ms) once
+    plant.start(params, x0)               # reset + parameters + start values + initialization
+    for each step: plant.step(force_n)    # one communication step; read plant.state()
+    plant.start(other_params, other_x0)   # next episode on the same instance
+    plant.close()
+
+``start`` raises PlantError (with the FMU's own message, e.g. the offending parameter) when the
+FMU refuses. ``step`` is the hot path: three raw ctypes calls on preallocated buffers, no fmpy
+wrapper layers, no allocation. Time is kept as an integer count of nanoseconds.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import shutil
+import weakref
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Literal
+
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+from fmpy.fmi3 import FMU3Slave
+
+from cosim.plant.fmu_build import ensure_fmu
+from cosim.plant.fmu_variables import BY_NAME, OUTPUT_NAMES, START_NAMES
+from rig.errors import ConfigError, PlantError
+from rig.plant_params import PlantParams
+
+DEFAULT_STEP_NS = 1_000_000  # 1 ms communication step
+
+
+@contextmanager
+def plant_for(plant: Plant | None, step_ns: int) -> Iterator[Plant]:
+    """``plant``, checked to step ``step_ns``; or, given None, a fresh one closed after the
+    block (loading an FMU costs milliseconds: callers that run many episodes pass theirs)."""
+    own = plant is None
+    plant = plant or Plant(step_ns=step_ns)
+    try:
+        if plant.step_ns != step_ns:
+            raise ConfigError(f"the plant's communication step ({plant.step_ns} ns) differs "
+                              f"from the rig's plant step ({step_ns} ns)")
+        yield plant
+    finally:
+        if own:
+            plant.close()
+
+
+def track_end_m(track_limit_m: float) -> float:
+    """|x| (m) from which the cart counts as at its end stop (the FMU clamps x to the limit)."""
+    return track_limit_m * (1 - 1e-9)
+
+
+# fmpy's FMI 2 logger proxy (it formats the variadic message) keeps ONE target per process, so
+# every Plant shares this one logger, which routes each message by componentEnvironment.
+_MESSAGE_SINKS: dict[int, list[str]] = {}
+
+
+def _route_fmi2_message(env: int | None, name: bytes, status: int, category: bytes,
+                        msg: bytes) -> None:
+    sink = _MESSAGE_SINKS.get(env or 0)
+    if sink is not None:
+        sink.append(msg.decode(errors="replace"))
+
+
+_FMI2_LOGGER = fmi2CallbackLoggerTYPE(_route_fmi2_message)
+
+
+class Plant:
+    """A loaded plant FMU (FMI 2 or 3) that runs episodes with a fixed communication step."""
+
+    def __init__(self, fmu: Path | None = None, *, fmi_version: Literal[2, 3] = 2,
+                 step_ns: int = DEFAULT_STEP_NS, substep_s: float | None = None) -> None:
+        if step_ns <= 0:
+            raise ConfigError(f"communication step must be positive, got {step_ns} ns")
+        self.path = Path(fmu) if fmu else ensure_fmu(fmi_version)
+        self.step_ns = step_ns
+        self.substep_s = substep_s
+        self._messages: list[str] = []
+        md = read_model_description(str(self.path))
+        self.fmi_version: Literal[2, 3] = 3 if md.fmiVersion.startswith("3") else 2
+        self._unzipped = extract(str(self.path))
+        # the unpacked FMU goes when the Plant does: at close(), at garbage collection or at exit
+        self._remove_unzipped = weakref.finalize(self, shutil.rmtree, self._unzipped, True)
+        ident = md.coSimulation.modelIdentifier
+        if self.fmi_version == 2:
+            self._fmu: FMU2Slave | FMU3Slave = FMU2Slave(
+                guid=md.guid, unzipDirectory=self._unzipped, modelIdentifier=ident,
+                instanceName="plant")
+            self._callbacks = fmi2CallbackFunctions()
+            self._callbacks.logger = _FMI2_LOGGER
+            self._callbacks.componentEnvironment = id(self)
+            _MESSAGE_SINKS[id(self)] = self._messages
+            from fmpy.logging import addLoggerProxy
+            addLoggerProxy(ctypes.byref(self._callbacks))
+            self._fmu.instantiate(callbacks=self._callbacks)
+        else:
+            self._fmu = FMU3Slave(
+                guid=md.guid, unzipDirectory=self._unzipped, modelIdentifier=ident,
+                instanceName="plant")
+            self._fmu.instantiate(logMessage=self._log3)
+        self._bind_fast_path()
+        self._time_ns = 0
+        self._started = False
+
+    # --- FMU log messages, kept for error reports ------------------------------------------
+    def _log3(self, env: object, status: int, category: bytes, msg: bytes) -> None:
+        self._messages.append(msg.decode(errors="replace"))
+
+    def _bind_fast_path(self) -> None:
+        # Fresh function pointers (CDLL.__getitem__ does not share fmpy's) with exact argtypes.
+        dll, prefix = self._fmu.dll, f"fmi{self.fmi_version}"
+        vp, dp, up, sz = ctypes.c_void_p, ctypes.POINTER(ctypes.c_double), \
+            ctypes.POINTER(ctypes.c_uint), ctypes.c_size_t
+        self._set_real = dll[f"{prefix}SetReal" if self.fmi_version == 2 else "fmi3SetFloat64"]
+        self._get_real = dll[f"{prefix}GetReal" if self.fmi_version == 2 else "fmi3GetFloat64"]
+        self._do_step = dll[f"{prefix}DoStep"]
+        if self.fmi_version == 2:
+            self._set_real.argtypes = [vp, up, sz, dp]
+            self._get_real.argtypes = [vp, up, sz, dp]
+            self._do_step.argtypes = [vp, ctypes.c_double, ctypes.c_double, ctypes.c_int]
+        else:
+            self._set_real.argtypes = [vp, up, sz, dp, sz]
+            self._get_real.argtypes = [vp, up, sz, dp, sz]
+            bp = ctypes.POINTER(ctypes.c_bool)
+            self._do_step.argtypes = [vp, ctypes.c_double, ctypes.c_double, ctypes.c_bool,
+                                      bp, bp, bp, dp]
+            flags = [ctypes.c_bool() for _ in range(3)]
+            self._step3_out = (*[ctypes.byref(f) for f in flags], ctypes.byref(ctypes.c_double()))
+            self._step3_keep = flags  # the byref()s do not keep their targets alive
+        self._get_bool = dll[f"{prefix}GetBoolean"]
+        flag = ctypes.c_int if self.fmi_version == 2 else ctypes.c_bool
+        self._limit = (flag * 1)()
+        self._get_bool.argtypes = [vp, up, sz, ctypes.POINTER(flag)] + \
+            ([] if self.fmi_version == 2 else [sz])
+        self._vr_limit = (ctypes.c_uint * 1)(BY_NAME["at_limit"].vr)
+        for fn in (self._set_real, self._get_real, self._do_step, self._get_bool):
+            fn.restype = ctypes.c_int
+        self._handle = self._fmu.component
+        self._vr_force = (ctypes.c_uint * 1)(BY_NAME["F"].vr)
+        self._force = (ctypes.c_double * 1)()
+        self._vr_state = (ctypes.c_uint * 6)(*[BY_NAME[n].vr for n in OUTPUT_NAMES])
+        self._state = (ctypes.c_double * 6)()
+        self._limit_guard = 0.0  # |x| from which at_limit asks the FMU (set by start)
+        self._step_s = self.step_ns * 1e-9
+
+    # --- episodes ---------------------------------------------------------------------------
+    def start(self, params: PlantParams | None = None, x0: Sequence[float] = (0.0,) * 6) -> None:
+        """Begin an episode at t = 0: reset, set parameters and start state, initialize.
+
+        ``x0`` is [x, theta1, theta2, dx, dtheta1, dtheta2] in m, rad, m/s, rad/s.
+        """
+        if len(x0) != 6:
+            raise ConfigError(f"start state needs 6 values, got {len(x0)}")
+        params = params or PlantParams()
+        self._limit_guard = track_end_m(params.track_limit)
+        fmu = self._fmu
+        if self._started:
+            fmu.reset()
+        self._messages.clear()
+        values = {**params.as_dict(), **dict(zip(START_NAMES, x0, strict=True))}
+        if self.substep_s is not None:
+            values["substep"] = self.substep_s
+        vrs = [BY_NAME[name].vr for name in values]
+        try:
+            if self.fmi_version == 2:
+                fmu.setupExperiment(startTime=0.0)
+                fmu.setReal(vrs, list(values.values()))
+                fmu.enterInitializationMode()
+                fmu.exitInitializationMode()
+            else:
+                fmu.setFloat64(vrs, list(values.values()))
+                fmu.enterInitializationMode(startTime=0.0)
+                fmu.exitInitializationMode()
+        except Exception as exc:  # fmpy raises FMICallException; report the FMU's reason
+            detail = "; ".join(self._messages) or str(exc)
+            raise PlantError(f"the plant FMU refused to initialize: {detail}") from exc
+        finally:
+            self._started = True
+        self._time_ns = 0
+        self._read_state()
+
+    def step(self, force_n: float, dt_ns: int | None = None) -> None:
+        """Hold ``force_n`` (N) on the cart for ``dt_ns`` (default: one communication step).
+
+        Then read the state. Shorter steps let a master stop exactly at an event between
+        grid points; the FMU splits any step into RK4 sub-steps no longer than its sub-step.
+        """
+        self._force[0] = force_n
+        h = self._handle
+        t_s = self._time_ns * 1e-9
+        if dt_ns is None:
+            dt_ns = self.step_ns
+        elif dt_ns <= 0:
+            raise ConfigError(f"a plant step must be positive, got {dt_ns} ns")
+        dt_s = dt_ns * 1e-9
+        if self.fmi_version == 2:
+            self._set_real(h, self._vr_force, 1, self._force)
+            status = self._do_step(h, t_s, dt_s, 1)
+        else:
+            self._set_real(h, self._vr_force, 1, self._force, 1)
+            status = self._do_step(h, t_s, dt_s, True, *self._step3_out)
+        if status > 1:
+            raise PlantError(f"doStep failed at t={t_s:.6f} s: {'; '.join(self._messages)}")
+        self._time_ns += dt_ns
+        self._read_state()
+
+    def _read_state(self) -> None:
+        if self.fmi_version == 2:
+            self._get_real(self._handle, self._vr_state, 6, self._state)
+        else:
+            self._get_real(self._handle, self._vr_state, 6, self._state, 6)
+
+    @property
+    def time_ns(self) -> int:
+        """Plant time, integer ns: the sum of the steps taken since ``start``."""
+        return self._time_ns
+
+    def state(self) -> tuple[float, float, float, float, float, float]:
+        """[x, theta1, theta2, dx, dtheta1, dtheta2] after the last step (m, rad, m/s, rad/s)."""
+        s = self._state
+        return (s[0], s[1], s[2], s[3], s[4], s[5])
+
+    def at_limit(self) -> bool:
+        """Whether the cart is against an end stop (the FMU's ``at_limit`` output)."""
+        if abs(self._state[0]) < self._limit_guard:  # only there can it be: skip the call
+            return False
+        if self.fmi_version == 2:
+            self._get_bool(self._handle, self._vr_limit, 1, self._limit)
+        else:
+            self._get_bool(self._handle, self._vr_limit, 1, self._limit, 1)
+        return bool(self._limit[0])
+
+    def messages(self) -> list[str]:
+        """Log messages the FMU sent since the last ``start``."""
+        return list(self._messages)
+
+    @property
+    def fmu(self) -> FMU2Slave | FMU3Slave:
+        """The fmpy object, for calls outside the hot path (FMU state, serialization)."""
+        return self._fmu
+
+    def close(self) -> None:
+        """Free the instance and unload the library; the Plant is unusable afterwards."""
+        if self._fmu is not None:
+            self._fmu.terminate()
+            self._fmu.freeInstance()
+            self._fmu = None
+            _MESSAGE_SINKS.pop(id(self), None)
+            # the bound library calls would now crash the process: refuse instead (instance
+            # attributes, so the open plant's hot path pays no check)
+            self.start = self.step = self.at_limit = self._closed  # type: ignore[method-assign]
+        self._remove_unzipped()
+
+    def _closed(self, *args: object, **kwargs: object) -> Any:
+        raise PlantError("the plant is closed: make a new Plant")
+
+    def __enter__(self) -> Plant:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()

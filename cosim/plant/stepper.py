@@ -1,0 +1,73 @@
+"""Stepping the plant FMU to an exact instant: the one rule that both clocks share.
+
+The FMU steps on its communication grid (whole steps from its start). When a node acts between
+grid points (a SYNC samples the sensors, a command changes the force), the plant is first
+stepped to exactly that instant by a part step, then goes on to the next grid point. States are
+logged, and the observer called, on the grid only, so virtual and real time give the same
+``/plant/state`` grid and can be compared point by point.
+
+The virtual-time master (cosim.virtual.master) calls :meth:`PlantStepper.advance` with virtual time; the
+real-time plant side (cosim.realtime.plant_side) with the wall-clock time since the plant started.
+
+Call sequence: ``plant.start(...)`` -> ``PlantStepper(plant, ...)`` -> ``advance(t)`` with
+non-decreasing ``t`` (an earlier ``t`` is a no-op), ``force`` set between calls -> read
+``plant_ns``, ``steps``, ``stop_reason`` and ``stop_ns``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from cosim.plant.fmu_plant import Plant
+from rig.logs.writer import RunLogWriter
+
+# Called at every plant grid step with (t_ns, state); a returned string stops the run.
+StepObserver = Callable[[int, tuple[float, ...]], str | None]
+
+
+class PlantStepper:
+    """Steps ``plant`` to given plant times (ns since its start) holding ``force`` (N).
+
+    ``log_offset_ns`` is added to the plant time of each logged state: the run clock's time of
+    the plant's t = 0 (0 in virtual time). The observer's first non-None answer is kept in
+    ``stop_reason``; stepping goes on regardless (the caller decides when to stop).
+    """
+
+    # No __slots__: CPython 3.11's inline instance values read faster here (measured).
+
+    def __init__(self, plant: Plant, step_ns: int, *, log: RunLogWriter | None = None,
+                 observer: StepObserver | None = None, log_offset_ns: int = 0) -> None:
+        self.plant = plant
+        self.step_ns = step_ns
+        self.force = 0.0
+        self.plant_ns = plant.time_ns
+        self.next_grid = self.plant_ns + step_ns
+        self.steps = 0
+        self.stop_reason: str | None = None
+        self.stop_ns: int | None = None  # plant time of the grid step that gave stop_reason
+        self._log = log
+        self._observer = observer
+        self._offset = log_offset_ns
+
+    def advance_to_grid(self, t_ns: int) -> None:
+        """Step the FMU by whole grid steps up to ``t_ns`` (not beyond)."""
+        self.advance(t_ns - t_ns % self.step_ns)
+
+    def advance(self, t_ns: int) -> None:
+        """Step the FMU to exactly ``t_ns``: whole grid steps, then the part step to t_ns."""
+        plant, log, observer = self.plant, self._log, self._observer
+        while self.plant_ns < t_ns:
+            target = self.next_grid if self.next_grid <= t_ns else t_ns
+            plant.step(self.force, target - self.plant_ns)
+            self.plant_ns = target
+            if target == self.next_grid:
+                self.next_grid += self.step_ns
+                self.steps += 1
+                if log is not None or observer is not None:
+                    s = plant.state()
+                    if log is not None:
+                        log.plant_state(target + self._offset, s, self.force, plant.at_limit())
+                    if observer is not None and self.stop_reason is None:
+                        self.stop_reason = observer(target, s)
+                        if self.stop_reason is not None:
+                            self.stop_ns = target

@@ -1,0 +1,229 @@
+"""One closed-loop episode on the virtual-time rig: plant FMU, drive, encoders, controller, bus.
+
+``run_episode`` is what ``dip-rig simulate`` and the tuner call. It reuses a loaded Plant when
+given one (episodes are cheap; loading an FMU is not), writes the MCAP log when asked, and
+returns an :class:`EpisodeResult` whose numbers come from the run itself.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from cosim.devices.nodes import SimulatedDrive, SimulatedEncoder
+from cosim.plant.fmu_build import sha256
+from cosim.plant.fmu_plant import Plant, plant_for, track_end_m
+from cosim.virtual.master import RunStats, VirtualTimeMaster
+from rig.control.controller import ControllerNode
+from rig.errors import ConfigError
+from rig.logs.loop_delay import measure_loop_delays
+from rig.logs.run_meta import library_versions
+from rig.logs.writer import RunLogWriter
+from rig.plant_params import PlantParams
+from rig.rig_config import NS, ControllerConfig, RigConfig, seconds_to_ns
+
+DEG = math.pi / 180
+
+
+def start_state(x0_m: float, theta1_deg: float, theta2_deg: float) -> tuple[float, ...]:
+    """The plant's start state: cart at ``x0_m``, the links tilted (degrees), all at rest."""
+    return (x0_m, theta1_deg * DEG, theta2_deg * DEG, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class PlantRunConfig:
+    """What a run does to the plant and how it is judged: start tilt (deg), duration (s), when
+    it counts as fallen or as held. The plant side of a real-time run needs only this."""
+
+    rig: RigConfig = field(default_factory=RigConfig)
+    params: PlantParams = field(default_factory=PlantParams)
+    duration_s: float = 10.0
+    theta1_deg: float = 3.0
+    theta2_deg: float = 3.0
+    x0_m: float = 0.0
+    fall_angle_deg: float = 30.0  # either link beyond this: fallen, the episode ends
+    hold_angle_deg: float = 0.5  # "held upright": both links within this over the last second
+    hold_cart_m: float = 0.05  # and the cart within this of the origin
+
+    def __post_init__(self) -> None:
+        if not self.duration_s > 0:
+            raise ConfigError(f"duration must be positive, got {self.duration_s}")
+        for name in ("theta1_deg", "theta2_deg"):
+            if not abs(getattr(self, name)) < self.fall_angle_deg:
+                raise ConfigError(f"{name} must be within the fall angle "
+                                  f"({self.fall_angle_deg} deg)")
+        if not abs(self.x0_m) < self.params.track_limit:
+            raise ConfigError("the cart must start inside the track")
+
+    def initial_state(self) -> tuple[float, ...]:
+        return start_state(self.x0_m, self.theta1_deg, self.theta2_deg)
+
+    def episode_fields(self) -> dict[str, object]:
+        """The run's own fields (duration, tilt, limits), without rig, params and controller."""
+        return {k: v for k, v in asdict(self).items() if k not in ("rig", "controller", "params")}
+
+
+@dataclass(frozen=True)
+class EpisodeConfig(PlantRunConfig):
+    """An episode: a plant run closed by the controller."""
+
+    controller: ControllerConfig = field(kw_only=True)
+
+
+@dataclass
+class EpisodeResult:
+    stabilized: bool
+    fell: bool
+    fall_time_s: float | None
+    stop_reason: str | None
+    ise: float
+    max_theta1_deg: float
+    max_theta2_deg: float
+    max_cart_m: float
+    sim_time_s: float
+    wall_time_s: float
+    real_time_factor: float
+    frames: int
+    bus_load: float
+    controller: dict[str, object]
+    drive: dict[str, object]
+    loop_delay: dict[str, dict[str, float]] | None = None
+    log_path: str | None = None
+
+    def as_dict(self) -> dict[str, object]:
+        return asdict(self)
+
+
+class EpisodeWatch:
+    """Per plant step: ISE, extremes, the last second's extremes, fall detection, progress.
+
+    A :data:`cosim.plant.stepper.StepObserver`; the virtual master and the real-time plant side
+    both call it on the plant grid with plant time (ns since the plant started).
+    """
+
+    def __init__(self, cfg: PlantRunConfig, on_progress: Callable[[float], None] | None,
+                 step_ns: int) -> None:
+        self.fall = cfg.fall_angle_deg * DEG
+        self.tail_from = seconds_to_ns(max(cfg.duration_s - 1.0, 0.0), "tail")
+        self.peak = [0.0, 0.0, 0.0]  # max |x|, |theta1|, |theta2| over the run
+        self.tail = [0.0, 0.0, 0.0]  # the same over the last second
+        self.limit = track_end_m(cfg.params.track_limit)
+        self.ise = 0.0  # sum over states of the integral of x_i^2 (SI units, s)
+        self.dt = step_ns * 1e-9
+        self.on_progress = on_progress
+        self.next_progress = NS // 10
+
+    def __call__(self, t_ns: int, s: tuple[float, ...]) -> str | None:
+        x, th1, th2, dx, w1, w2 = s
+        # right-endpoint rule on the plant grid
+        self.ise += (x * x + th1 * th1 + th2 * th2 + dx * dx + w1 * w1 + w2 * w2) * self.dt
+        ax, a1, a2 = abs(x), abs(th1), abs(th2)
+        peak = self.peak
+        if ax > peak[0]:
+            peak[0] = ax
+        if a1 > peak[1]:
+            peak[1] = a1
+        if a2 > peak[2]:
+            peak[2] = a2
+        if t_ns >= self.tail_from:
+            tail = self.tail
+            tail[0], tail[1], tail[2] = max(tail[0], ax), max(tail[1], a1), max(tail[2], a2)
+        if self.on_progress is not None and t_ns >= self.next_progress:
+            self.next_progress += NS // 10
+            self.on_progress(t_ns * 1e-9)
+        if a1 > self.fall or a2 > self.fall:
+            return "fell: a link passed the fall angle"
+        if ax >= self.limit:
+            return "fell: the cart hit the end of the track"
+        return None
+
+
+def provenance(plant: Plant) -> dict[str, str]:
+    return {"fmu_path": str(plant.path), "fmu_sha256": sha256(plant.path),
+            "fmi_version": str(plant.fmi_version), **library_versions()}
+
+
+def config_record(run: PlantRunConfig | None, controller: ControllerConfig | None, rig: RigConfig,
+                  **extra: str) -> dict[str, str]:
+    """The ``config`` metadata record of a run log (rig.logs.run_config reads it back)."""
+    record = {"rig": rig.as_json()}
+    if controller is not None:
+        record["controller"] = controller.as_json()
+    if run is not None:
+        record["plant"] = json.dumps(run.params.as_dict(), sort_keys=True)
+        record["episode"] = json.dumps(run.episode_fields(), sort_keys=True)
+    return {**record, **extra}
+
+
+def run_episode(cfg: EpisodeConfig, *, plant: Plant | None = None, log_path: Path | None = None,
+                on_progress: Callable[[float], None] | None = None,
+                chunk_size: int = 64 * 1024, measure_delay: bool = True,
+                controller_node: ControllerNode | None = None) -> EpisodeResult:
+    """Run one episode; with ``log_path``, log every frame, signal and plant state to MCAP.
+
+    With a log and ``measure_delay``, the loop delay is then measured from the log's frames.
+    ``controller_node`` (fresh, not yet attached, built for ``cfg.rig``) replaces the plain
+    ControllerNode, so another control law runs on the bus exactly as the default one does;
+    its own config is then what runs and what is logged.
+    """
+    controller = controller_node or ControllerNode(cfg.rig, cfg.controller)
+    if controller.rig != cfg.rig:
+        raise ConfigError("the controller node was built for another rig configuration")
+    with plant_for(plant, cfg.rig.plant_step_ns) as plant:
+        # ros1 plant states: exact doubles, ~4x cheaper than JSON, and Foxglove decodes them
+        log = (RunLogWriter(log_path, chunk_size=chunk_size, state_encoding="ros1")
+               if log_path else None)
+        try:
+            plant.start(cfg.params, cfg.initial_state())
+            if log is not None:
+                node_class = f"{type(controller).__module__}.{type(controller).__qualname__}"
+                log.metadata("config", config_record(cfg, controller.config, cfg.rig,
+                                                     clock="virtual",
+                                                     delay_made_by="virtual bus model",
+                                                     controller_node=node_class))
+                log.metadata("provenance", provenance(plant))
+            watch = EpisodeWatch(cfg, on_progress, cfg.rig.plant_step_ns)
+            master = VirtualTimeMaster(plant, cfg.rig, log=log, observer=watch)
+            drive = SimulatedDrive(cfg.rig, master)
+            master.add_nodes([drive, SimulatedEncoder(cfg.rig, master, upper=False),
+                              SimulatedEncoder(cfg.rig, master, upper=True), controller])
+            started = time.perf_counter()
+            stats = master.run(seconds_to_ns(cfg.duration_s, "duration"))
+            wall = time.perf_counter() - started
+            result = episode_result(cfg, stats, watch, wall, controller.summary(), drive.summary())
+            if log is not None and log_path is not None:
+                result.log_path = str(log_path)
+                log.close(result.as_dict())
+                log = None
+                if measure_delay:
+                    from rig.logs.reader import read_frames
+                    result.loop_delay = measure_loop_delays(read_frames(log_path)).as_dict()
+            return result
+        finally:
+            if log is not None:
+                log.close({"error": "the run ended with an exception"})
+
+
+def episode_result(cfg: PlantRunConfig, stats: RunStats, watch: EpisodeWatch, wall: float,
+                   controller: dict[str, object], drive: dict[str, object]) -> EpisodeResult:
+    """Judge a run from its stats and watch; ``wall`` in s, the summaries of the nodes."""
+    sim = stats.end_ns * 1e-9
+    fell = stats.stop_reason is not None
+    hold = cfg.hold_angle_deg * DEG
+    tail = watch.tail
+    stabilized = (not fell and sim >= cfg.duration_s - 1e-9 and tail[1] < hold
+                  and tail[2] < hold and tail[0] < cfg.hold_cart_m)
+    return EpisodeResult(
+        stabilized=stabilized, fell=fell,
+        fall_time_s=(stats.stop_ns if stats.stop_ns is not None else stats.end_ns) * 1e-9
+        if fell else None,
+        stop_reason=stats.stop_reason, ise=watch.ise,
+        max_theta1_deg=watch.peak[1] / DEG, max_theta2_deg=watch.peak[2] / DEG,
+        max_cart_m=watch.peak[0], sim_time_s=sim, wall_time_s=wall,
+        real_time_factor=sim / wall if wall > 0 else float("inf"), frames=stats.frames,
+        bus_load=stats.bus_busy_ns / stats.end_ns if stats.end_ns else 0.0,
+        controller=controller, drive=drive)

@@ -1,0 +1,7 @@
+"""``python -m rig.cli``: the dip-rig command line."""
+
+import sys
+
+from rig.cli.main import main
+
+sys.exit(main())

@@ -1,0 +1,139 @@
+"""The controller node: SYNC producer, NMT master, full-state feedback on received PDOs.
+
+Every control period it sends SYNC. The drive and encoders answer with their TPDOs; once all
+four feedback PDOs of a cycle have arrived (after the bus latency) it rebuilds the state from
+the raw counts, computes u = -K x, saturates it, and sends the drive's RPDO1 (controlword and
+target torque). Until the drive reports *Operation enabled* it runs the CiA 402 enable
+sequence with zero torque. It never sees the plant, only frames.
+"""
+
+from __future__ import annotations
+
+from rig.bus.frames import Frame
+from rig.bus.node import Node
+from rig.canopen.cia402 import STATUSWORD_PATTERNS, State, next_controlword
+from rig.canopen.protocol import (
+    CobId,
+    NmtCommand,
+    NmtState,
+    Scaling,
+    decode_drive_tpdo1,
+    decode_drive_tpdo2,
+    decode_encoder_tpdo1,
+    encode_heartbeat,
+    encode_nmt,
+    encode_rpdo1,
+    encode_sync,
+)
+from rig.rig_config import FEEDBACK_IDS, ControllerConfig, RigConfig
+
+_OPERATION_ENABLED_MASK, _OPERATION_ENABLED = STATUSWORD_PATTERNS[State.OPERATION_ENABLED]
+_ALL_FEEDBACK = 0b1111
+_SYNC = Frame(int(CobId.SYNC), encode_sync())
+_DRIVE_TPDO1, _DRIVE_TPDO2 = int(CobId.DRIVE_TPDO1), int(CobId.DRIVE_TPDO2)
+_ENC_LOWER = int(CobId.ENC_LOWER_TPDO1)
+
+
+class ControllerNode(Node):
+    name = "controller"
+    accepts = frozenset(FEEDBACK_IDS)
+
+    def __init__(self, rig: RigConfig, controller: ControllerConfig) -> None:
+        super().__init__()
+        self.rig = rig
+        self.config = controller
+        s: Scaling = rig.scaling
+        self._pos, self._vel = s.increments_to_cart_position, s.increments_to_cart_velocity
+        self._ang, self._rate = s.counts_to_angle, s.counts_to_angular_velocity
+        self._to_torque = s.force_to_torque_permille
+        self._relative_upper = rig.upper_encoder == "relative"
+        self._k = tuple(float(g) for g in controller.gains)
+        self._raw = [0, 0, 0, 0, 0, 0, 0]  # statusword, pos, vel, th1, w1, th2, w2 (raw)
+        self._have = 0
+        self._controlword = 0
+        self.cycles = 0
+        self.commands = 0
+        self.saturated = 0
+
+    def start(self, now_ns: int) -> None:
+        port = self.port
+        port.send(Frame(int(CobId.CONTROLLER_HEARTBEAT), encode_heartbeat(NmtState.BOOT_UP)))
+        port.send(Frame(int(CobId.NMT), encode_nmt(NmtCommand.START, 0)))  # all nodes
+        port.arm_timer(now_ns + self.rig.control_period_ns, "sync")
+        port.arm_timer(now_ns + self.rig.heartbeat_period_ns, "heartbeat")
+
+    def on_timer(self, tag: str, now_ns: int) -> None:
+        port = self.port
+        if tag == "sync":
+            self.cycles += 1
+            port.send(_SYNC)
+            port.arm_timer(now_ns + self.rig.control_period_ns, "sync")
+        elif tag == "heartbeat":
+            port.send(Frame(int(CobId.CONTROLLER_HEARTBEAT),
+                            encode_heartbeat(NmtState.OPERATIONAL)))
+            port.arm_timer(now_ns + self.rig.heartbeat_period_ns, "heartbeat")
+
+    def on_frame(self, frame: Frame, now_ns: int) -> None:
+        cid, raw = frame.can_id, self._raw
+        if cid == _DRIVE_TPDO1:
+            raw[0], raw[1] = decode_drive_tpdo1(frame.data)
+            self._have |= 1
+        elif cid == _DRIVE_TPDO2:
+            raw[2], _ = decode_drive_tpdo2(frame.data)
+            self._have |= 2
+        elif cid == _ENC_LOWER:
+            raw[3], raw[4] = decode_encoder_tpdo1(frame.data)
+            self._have |= 4
+        else:
+            raw[5], raw[6] = decode_encoder_tpdo1(frame.data)
+            self._have |= 8
+        if self._have == _ALL_FEEDBACK:
+            self._have = 0
+            self._command()
+
+    def state_estimate(self) -> tuple[float, float, float, float, float, float]:
+        """[x, theta1, theta2, dx, dtheta1, dtheta2] from the last raw feedback (SI units)."""
+        r = self._raw
+        th1, w1 = self._ang(r[3]), self._rate(r[4])
+        th2, w2 = self._ang(r[5]), self._rate(r[6])
+        if self._relative_upper:
+            th2, w2 = th1 + th2, w1 + w2
+        return (self._pos(r[1]), th1, th2, self._vel(r[2]), w1, w2)
+
+    def _command(self) -> None:
+        statusword = self._raw[0]
+        enabled = statusword & _OPERATION_ENABLED_MASK == _OPERATION_ENABLED
+        self._controlword = next_controlword(statusword, self._controlword)
+        x = self.feedback_state(self.state_estimate())
+        k = self._k
+        force = -(k[0] * x[0] + k[1] * x[1] + k[2] * x[2] + k[3] * x[3] + k[4] * x[4]
+                  + k[5] * x[5])
+        limit = self.config.max_force_n
+        if not enabled:  # the enable sequence runs with zero torque
+            force = 0.0
+        elif force > limit or force < -limit:
+            force = limit if force > 0 else -limit
+            self.saturated += 1
+        self.commands += 1
+        self.port.send(Frame(int(CobId.DRIVE_RPDO1),
+                             encode_rpdo1(self._controlword, self._to_torque(force))))
+        self.port.record("/controller/command", {
+            "x": x[0], "theta1": x[1], "theta2": x[2], "dx": x[3], "dtheta1": x[4],
+            "dtheta2": x[5], "force_n": force, "enabled": float(enabled)})
+        self.command_sent(force)
+
+    # --- extension points for other control laws (rig.control.predictor) ---------------------------
+    def feedback_state(self, measured: tuple[float, ...]) -> tuple[float, ...]:
+        """The state the command is computed from, given the measured one (default: as is).
+
+        Called once per complete feedback set, before ``command_sent``.
+        """
+        return measured
+
+    def command_sent(self, force_n: float) -> None:
+        """Called after each RPDO1 with the force (N) it commands (0 before enabling)."""
+
+    def summary(self) -> dict[str, object]:
+        return {"sync_cycles": self.cycles, "commands": self.commands,
+                "saturated_commands": self.saturated}
+

@@ -1,0 +1,61 @@
+"""Export a log's frames decoded with a DBC (the rig's ``canopen.dbc`` by default) to CSV.
+
+One row per frame: ``rx_ns``, ``tx_ns`` (ns), ``sender``, ``id`` (hex), ``message`` (the
+DBC's name, empty for an ID it lacks), ``data`` (hex), then one column ``MESSAGE.Signal`` per
+signal of the DBC, in the DBC's order: raw values times the DBC's scale (choices as numbers),
+empty where the frame is another message or does not decode (wrong length).
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from pathlib import Path
+
+from rig.canopen.protocol import DBC_PATH
+from rig.errors import ConfigError
+from rig.logs.reader import read_frames
+
+PathLike = str | os.PathLike[str]
+
+
+def export_dbc_csv(log: PathLike, csv_path: PathLike, dbc: PathLike = DBC_PATH) -> int:
+    """Write the decoded frames of ``log`` to ``csv_path``; returns the number of rows."""
+    import cantools
+
+    try:
+        db = cantools.database.load_file(os.fspath(dbc))
+    except (OSError, cantools.database.UnsupportedDatabaseFormatError) as exc:
+        raise ConfigError(f"cannot load the DBC {os.fspath(dbc)}: {exc}") from exc
+    if not isinstance(db, cantools.database.can.Database):
+        raise ConfigError(f"{os.fspath(dbc)} is a diagnostics database, not a CAN one")
+    columns: list[str] = []
+    messages = {}
+    for message in db.messages:
+        messages[(message.frame_id, message.is_extended_frame)] = message
+        columns += [f"{message.name}.{s.name}" for s in message.signals]
+    rows = 0
+    try:
+        with open(csv_path, "w", newline="", encoding="utf-8") as f:
+            out = csv.writer(f)
+            out.writerow(["rx_ns", "tx_ns", "sender", "id", "message", "data", *columns])
+            at = {c: i for i, c in enumerate(columns)}
+            for tf in read_frames(log):
+                fr = tf.frame
+                row: list[object] = [""] * len(columns)
+                m = messages.get((fr.can_id, fr.is_extended))
+                if m is not None and not fr.is_remote:
+                    try:
+                        values = m.decode(fr.data, decode_choices=False)
+                    except (cantools.database.DecodeError, ValueError):
+                        values = {}  # the row still shows the raw data
+                    for name, value in values.items():  # type: ignore[union-attr]
+                        row[at[f"{m.name}.{name}"]] = value
+                ident = f"0x{fr.can_id:08X}" if fr.is_extended else f"0x{fr.can_id:03X}"
+                out.writerow([tf.rx_ns, tf.tx_ns, tf.sender, ident, m.name if m else "",
+                              "remote" if fr.is_remote else fr.data.hex(), *row])
+                rows += 1
+    except BaseException:
+        Path(csv_path).unlink(missing_ok=True)  # no half export that looks whole
+        raise
+    return rows

@@ -1,0 +1,30 @@
+"""Metadata records shared by every run log: library versions, and for real-time runs the
+clock, the bus and who made the delay (so a log says how its times are to be read)."""
+
+from __future__ import annotations
+
+import platform
+from importlib.metadata import version
+
+from rig.bus.config import BusOptions, DelayMaker, qdisc_of
+from rig.realtime.clock import RunClock
+
+REALTIME_CLOCK = "wall (CLOCK_MONOTONIC ns since clock.epoch_monotonic_ns)"
+
+
+def library_versions() -> dict[str, str]:
+    """Python and the versions of the libraries a run depends on, for provenance records."""
+    libs = {name: version(name) for name in ("dip-rig", "fmpy", "python-can", "mcap", "numpy")}
+    return {"python": platform.python_version(), **{f"version.{k}": v for k, v in libs.items()}}
+
+
+def realtime_fields(clock: RunClock, bus: BusOptions, delay_made_by: DelayMaker,
+                    side: str) -> dict[str, str]:
+    """The ``config`` record's fields of a real-time run on ``side`` ("drive", "control",
+    "both" in one process, "merged")."""
+    fields = {"clock": REALTIME_CLOCK, "clock.epoch_monotonic_ns": str(clock.epoch_ns),
+              "clock.realtime_offset_ns": str(clock.offset_ns), "delay_made_by": delay_made_by,
+              "side": side, **bus.as_metadata()}
+    if bus.interface == "socketcan":
+        fields["bus.qdisc"] = qdisc_of(bus.channel)
+    return fields

@@ -1,0 +1,56 @@
+"""What real-time pacing achieved, measured while it runs: jitter, lateness, overruns, load.
+
+For the control period (the timer that paces the loop, the controller's ``"sync"``):
+
+- *lateness*: when the timer fired, less when it was due (ns; >= 0);
+- *period jitter*: ``|interval - period|`` between consecutive firings, the control-period
+  jitter a receiver of the SYNCs sees;
+- *overruns*: firings a whole period or more late, cycles the loop fell behind by.
+
+For every frame: *rx handling*, from the bus's receive timestamp (the kernel's, on socketcan)
+to the handler that took it, i.e. the receive path's own latency. And *load*: the share of wall
+time spent outside the bus wait, in handlers, logging and bookkeeping.
+"""
+
+from __future__ import annotations
+
+from array import array
+from itertools import pairwise
+
+from rig.logs.loop_delay import LatencyStats
+
+
+class Pacing:
+    """Collects the samples; :meth:`summary` reduces them (all times in ns, reported in s)."""
+
+    def __init__(self, period_tag: str | None = None, period_ns: int = 0) -> None:
+        self.period_tag = period_tag
+        self.period_ns = period_ns
+        self._late = array("q")
+        self._fired = array("q")
+        self._rx = array("q")
+
+    def fired(self, tag: str, due_ns: int, at_ns: int) -> None:
+        if tag == self.period_tag:
+            self._late.append(at_ns - due_ns)
+            self._fired.append(at_ns)
+
+    def handled(self, latency_ns: int) -> None:
+        self._rx.append(latency_ns)
+
+    def summary(self, wall_ns: int, busy_ns: int) -> dict[str, object]:
+        out: dict[str, object] = {
+            "rx_handling": LatencyStats.of(list(self._rx)).as_dict(),
+            "load": busy_ns / wall_ns if wall_ns > 0 else 0.0,
+        }
+        if self.period_tag is not None:
+            fired, period = self._fired, self.period_ns
+            jitter = [abs(b - a - period) for a, b in pairwise(fired)]
+            out.update({
+                "control_period_s": period * 1e-9,
+                "cycles": len(fired),
+                "period_jitter": LatencyStats.of(jitter).as_dict(),
+                "lateness": LatencyStats.of(list(self._late)).as_dict(),
+                "overruns": sum(1 for late in self._late if late >= period),
+            })
+        return out

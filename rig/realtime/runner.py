@@ -1,0 +1,423 @@
+"""The real-time runner: the rig's nodes on a python-can bus, paced by the wall clock.
+
+The nodes are the ones virtual time runs (rig.bus.node), behind the same NodePort: ``send`` goes to
+the bus, timers wait in a heap and fire when the run clock (rig.realtime.clock) reaches them, frames
+arrive when the bus delivers them. One process, one bus object, any number of nodes.
+
+Frame times, and why the bus echoes. The bus is opened with ``receive_own_messages``, so every
+frame sent here comes back once the bus has delivered it (a vcan with ``echo=1`` loops it back
+after netem; the software delay stage holds the echo as it holds every receiver's copy). A
+frame's ``tx_ns`` is when its node queued it; its ``rx_ns`` is the bus's receive timestamp of
+that echo on the run clock: on SocketCAN the kernel stamps one buffer once, and every socket,
+the sender's and the other process's, reads the same timestamp (checked on vcan in
+tests/vcan). So each process logs exactly the frames its own nodes sent, with both times, and
+the logs of the two sides hold every frame once (rig.logs.merge joins them).
+
+Event times. Nodes handle each event as of its own time (``event_ns``), as in virtual time: a
+timer at its due time, a frame at its receive time (which may lie before that of a timer
+handled just before it: handlers that touch no plant do not care, and a plant never steps
+back). A plant behind the nodes steps to that time when a node touches it
+(cosim.realtime.plant_side), so a command takes effect, and a SYNC samples the sensors, at the
+instant the bus delivered it, not when this process got round to it: the loop's delay is the
+bus's, and a log's frames re-simulate the run (rig.replay.check, cosim.plant.resim). ``tick``
+is called when the bus had nothing to deliver: the wall clock's time, for what must follow it
+between events. With a delay stage every frame goes through it, so that frames are handled in
+time order with the ones it held.
+
+An echo is told from another process's frame by its ID and data matching a frame sent here
+and not yet echoed (python-can's ``is_rx`` cannot tell: on a vcan every frame is local). That
+is exact on CAN, where each ID has one sender. Frames go to the local nodes that accept them,
+except their own sender, as on a bus.
+
+Call sequence: ``RealTimeRunner(bus, nodes, ...)`` -> ``run(end_ns)`` once -> the result.
+It stops at ``end_ns``, on :meth:`RealTimeRunner.request_stop` (a signal handler, a node's
+helper), when ``tick`` returns a reason, when the other side (``remote``) stays silent, or when
+a handler raises (the nodes are stopped, then the error propagates). At the end every node's
+``stop`` runs (it may still send: the NMT master stops the network there), then the echoes
+still on their way are collected for the log, for at most the largest delay plus 0.1 s.
+"""
+
+from __future__ import annotations
+
+import gc
+import heapq
+import signal
+import threading
+from collections import deque
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import AbstractContextManager, contextmanager, nullcontext
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from rig.bus.delay_stage import DelayStage
+from rig.bus.frames import Frame
+from rig.bus.node import Node
+from rig.bus.wire_timing import transmission_table
+from rig.errors import BusError, ConfigError
+from rig.logs.writer import RunLogWriter
+from rig.realtime.clock import RunClock
+from rig.realtime.pacing import Pacing
+from rig.rig_config import NS, RigConfig
+
+if TYPE_CHECKING:
+    import can
+
+MAX_IDLE_NS = 20_000_000  # wake at least this often: stop requests, plant, silence checks
+HOUSEKEEPING_NS = NS  # flush the log (bounds a SIGKILL's loss), re-measure the clock offset
+_HOUSEKEEPING_ROOM_NS = 2_000_000  # ... only when the next event is at least this far away
+_MATCH_WINDOW = 8  # an echo may skip this many frames of its ID that the bus lost
+_MAX_PENDING = 1024  # a bus that never echoes: stop waiting for echoes beyond this
+
+#: Called with the wall-clock run time whenever the bus had nothing to deliver; a returned
+#: string stops the run.
+Tick = Callable[[int], str | None]
+
+
+@dataclass
+class RunnerResult:
+    """What one runner saw. Times in run-clock ns; ``pacing`` as rig.realtime.pacing reports it."""
+
+    stop_reason: str
+    remote_lost: bool  # it stopped because the other side went silent or never came
+    interrupted: bool  # SIGINT or SIGTERM stopped it
+    started_ns: int
+    ended_ns: int
+    frames: int  # every frame this process received: own echoes and the other side's
+    sent: int
+    logged: int  # sent frames logged with their echo's rx time
+    unconfirmed: int  # sent frames whose echo never came back
+    foreign: int  # frames from another process
+    error_frames: int
+    bus_busy_ns: int  # nominal wire time of those frames at the rig's bit rate
+    pacing: dict[str, object]
+    clock_offset_drift_ns: int
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class SideOutcome:
+    """How one side's process ended: why, whether the other side was lost, its log summary."""
+
+    side: str
+    stop_reason: str
+    remote_lost: bool
+    summary: dict[str, Any]
+    log_path: str | None
+
+
+class _Port:
+    """One node's NodePort onto the runner."""
+
+    __slots__ = ("_name", "_node", "_runner")
+
+    def __init__(self, runner: RealTimeRunner, node: Node) -> None:
+        self._runner, self._node, self._name = runner, node, node.name
+
+    def send(self, frame: Frame) -> None:
+        self._runner.send(frame, self._name)
+
+    def arm_timer(self, at_ns: int, tag: str) -> None:
+        self._runner.arm(at_ns, self._node, tag)
+
+    def now_ns(self) -> int:
+        return self._runner.clock.now_ns()
+
+    def record(self, topic: str, values: Mapping[str, float]) -> None:
+        log = self._runner.log
+        if log is not None:  # at the time of the event being handled
+            log.signals(topic, self._runner.event_ns, values)
+
+
+class RealTimeRunner:
+    """Runs ``nodes`` on ``bus`` in real time.
+
+    ``remote`` names the other side (e.g. "the drive side") when it runs in another process:
+    the run stops when no frame has come from it for ``silence_timeout_ns``, or none at all in
+    ``startup_timeout_ns``. ``period_tag`` is the timer tag whose pacing is the control period
+    (reported by rig.realtime.pacing). ``tick`` steps whatever must follow the wall clock (the plant).
+    """
+
+    def __init__(self, bus: can.BusABC, nodes: Sequence[Node], *, rig: RigConfig,
+                 clock: RunClock, log: RunLogWriter | None = None,
+                 delay_stage: DelayStage[can.Message] | None = None, tick: Tick | None = None,
+                 remote: str | None = None, startup_timeout_ns: int = 30 * NS,
+                 silence_timeout_ns: int = NS // 2, period_tag: str | None = None) -> None:
+        import can
+
+        self._can_error = can.CanError
+        names = [node.name for node in nodes]
+        if len(set(names)) != len(names):
+            raise ConfigError(f"node names must be unique on one runner, got {names}")
+        self.bus, self.rig, self.clock, self.log = bus, rig, clock, log
+        self._stage, self._tick, self.remote = delay_stage, tick, remote
+        self._startup_ns, self._silence_ns = startup_timeout_ns, silence_timeout_ns
+        self.pacing = Pacing(period_tag, rig.control_period_ns)
+        self.event_ns = 0  # run time of the event being handled
+        self._nodes = list(nodes)
+        subscribers: dict[int, list[Node]] = {}
+        for node in self._nodes:
+            node.attach(_Port(self, node))
+            for can_id in node.accepts:
+                subscribers.setdefault(can_id, []).append(node)
+        self._subscribers = {cid: tuple(nodes) for cid, nodes in subscribers.items()}
+        self._timers: list[tuple[int, int, Node, str]] = []
+        self._seq = 0
+        self._pending: dict[int, deque[tuple[int, str, bytes]]] = {}
+        self._wire = transmission_table(rig.bitrate)
+        self._stop: str | None = None
+        self._remote_lost = False
+        self._interrupted = False
+        self._last_remote: int | None = None
+        self._started = 0
+        self.frames = self.sent = self.logged = self.lost = self.foreign = 0
+        self.error_frames = self.bus_busy_ns = 0
+
+    # --- for the ports and the process around the runner ---------------------------------
+    def request_stop(self, reason: str, *, interrupted: bool = False) -> None:
+        """End the run at the next wake-up (within MAX_IDLE_NS); the first reason is kept.
+        ``interrupted``: a signal asked for it."""
+        if self._stop is None:
+            self._stop = reason
+            self._interrupted = interrupted
+
+    def send(self, frame: Frame, sender: str) -> None:
+        tx = self.clock.now_ns()
+        try:
+            self.bus.send(frame.to_message())
+        except self._can_error as exc:
+            raise BusError(f"sending frame 0x{frame.can_id:X} failed: {exc}") from exc
+        self.sent += 1
+        queue = self._pending.get(frame.can_id)
+        if queue is None:
+            queue = self._pending[frame.can_id] = deque()
+        queue.append((tx, sender, frame.data))
+        if len(queue) > _MAX_PENDING:
+            queue.popleft()
+            self.lost += 1
+
+    def arm(self, at_ns: int, node: Node, tag: str) -> None:
+        self._seq += 1
+        heapq.heappush(self._timers, (at_ns, self._seq, node, tag))
+
+    # --- the loop -----------------------------------------------------------------------
+    def run(self, end_ns: int | None = None) -> RunnerResult:
+        """Run until ``end_ns`` (run-clock ns) or another stop; the result."""
+        clock, bus, stage, tick, timers = self.clock, self.bus, self._stage, self._tick, \
+            self._timers
+        # What exists now lives through the run: keep it out of the collector's way (a full
+        # collection over the imported world stalls the loop by milliseconds).
+        gc.freeze()
+        now = self._started = self.event_ns = clock.now_ns()
+        for node in self._nodes:
+            node.start(now)
+        next_housekeeping = now + HOUSEKEEPING_NS
+        idle = 0
+        woke_idle = True
+        failed = True
+        try:
+            while self._stop is None:
+                worked = False
+                # What fell due by now, in event-time order: frames the delay stage releases
+                # before a timer's due time, then the timer (at one instant: timers first).
+                if stage is not None:
+                    self._drain(now)
+                while self._stop is None:
+                    due = timers[0][0] if timers and timers[0][0] <= now else None
+                    if stage is not None:
+                        for release, held in stage.due(now if due is None else due - 1):
+                            self._arrive(held, release, now, deliver=True)
+                            worked = True
+                    if due is None or self._stop is not None:
+                        break
+                    _, _, node, tag = heapq.heappop(timers)
+                    self.pacing.fired(tag, due, now)
+                    self.event_ns = due
+                    node.on_timer(tag, due)  # the due time: periodic timers keep their grid
+                    worked = True
+                if tick is not None and woke_idle:  # all that was due ran: follow the clock
+                    self._stopped_by(tick(now))
+                if end_ns is not None and now >= end_ns:
+                    self.request_stop("ran its duration")
+                self._check_remote(now)
+                if self._stop is not None:
+                    break
+                if worked:
+                    now = clock.now_ns()
+                wake = self._wake(now, end_ns)
+                # (with room before the next event; a second overdue, anyway: a short control
+                # period may never leave the room)
+                if now >= next_housekeeping and (wake - now >= _HOUSEKEEPING_ROOM_NS
+                                                 or now >= next_housekeeping + HOUSEKEEPING_NS):
+                    self._housekeeping()
+                    next_housekeeping = now + HOUSEKEEPING_NS
+                    now = clock.now_ns()
+                msg = bus.recv(max(wake - now, 0) * 1e-9)
+                after = clock.now_ns()
+                idle += after - now
+                woke_idle = msg is None
+                if msg is not None:
+                    self._on_message(msg, after, deliver=True)
+                    now = clock.now_ns()
+                else:
+                    now = after
+            failed = False
+        finally:
+            try:
+                end = clock.now_ns()
+                for node in self._nodes:
+                    node.stop(end)
+                if not failed:
+                    self._collect_echoes(end)
+            finally:
+                gc.unfreeze()
+        ended = clock.now_ns()
+        wall = ended - self._started
+        unconfirmed = self.lost + sum(len(q) for q in self._pending.values())
+        return RunnerResult(
+            stop_reason=self._stop or "stopped", remote_lost=self._remote_lost,
+            interrupted=self._interrupted,
+            started_ns=self._started, ended_ns=ended, frames=self.frames, sent=self.sent,
+            logged=self.logged, unconfirmed=unconfirmed, foreign=self.foreign,
+            error_frames=self.error_frames, bus_busy_ns=self.bus_busy_ns,
+            pacing=self.pacing.summary(wall, wall - idle),
+            clock_offset_drift_ns=clock.offset_drift_ns)
+
+    def _wake(self, now: int, end_ns: int | None) -> int:
+        wake = now + MAX_IDLE_NS
+        if self._timers and self._timers[0][0] < wake:
+            wake = self._timers[0][0]
+        if self._stage is not None:
+            release = self._stage.next_release_ns
+            if release is not None and release < wake:
+                wake = release
+        if end_ns is not None and end_ns < wake:
+            wake = end_ns
+        return wake
+
+    def _stopped_by(self, reason: str | None) -> None:
+        if reason is not None:
+            self.request_stop(reason)
+
+    def _housekeeping(self) -> None:
+        if self.log is not None:
+            self.log.flush()
+        self.clock.refresh()
+
+    def _check_remote(self, now: int) -> None:
+        if self.remote is None or self._stop is not None:
+            return
+        if self._last_remote is None:
+            if now - self._started > self._startup_ns:
+                self._remote_lost = True
+                self.request_stop(f"never heard from {self.remote} in "
+                                  f"{self._startup_ns * 1e-9:g} s: is it running on this bus?")
+        elif now - self._last_remote > self._silence_ns:
+            self._remote_lost = True
+            self.request_stop(f"{self.remote} went silent: no frame from it for "
+                              f"{(now - self._last_remote) * 1e-9:.2f} s (it stopped or died)")
+
+    # --- frames ---------------------------------------------------------------------------
+    def _on_message(self, msg: can.Message, now: int, *, deliver: bool) -> None:
+        if msg.is_error_frame:
+            self.error_frames += 1
+            return
+        rx = self.clock.from_timestamp(msg.timestamp)
+        if self._stage is not None:  # every frame, to be handled in time order with the held
+            self._stage.hold(msg.arbitration_id, rx, msg, always=True)
+            return
+        self._arrive(msg, rx, now, deliver=deliver)
+
+    def _drain(self, now: int) -> None:
+        """Take in every frame the bus holds already (some may be older than those due)."""
+        msg = self.bus.recv(0)
+        while msg is not None:
+            self._on_message(msg, now, deliver=True)
+            msg = self.bus.recv(0)
+
+    def _arrive(self, msg: can.Message, rx: int, now: int, *, deliver: bool) -> None:
+        """A frame the bus delivered at ``rx`` (run ns), handled at ``now``."""
+        frame = Frame.from_message(msg)
+        self.frames += 1
+        self.bus_busy_ns += self._wire[len(frame.data), frame.is_extended]
+        self.pacing.handled(now - rx)
+        own = self._own_echo(frame)
+        if own is None:
+            self.foreign += 1
+            self._last_remote = now
+            sender = ""
+        else:
+            tx, sender = own
+            if self.log is not None:
+                self.log.frame(frame, tx, rx if rx > 0 else 0, sender)
+            self.logged += 1
+        if not deliver:
+            return
+        subscribers = self._subscribers.get(frame.can_id)
+        if subscribers:
+            self.event_ns = rx
+            for node in subscribers:
+                if node.name != sender:
+                    node.on_frame(frame, rx)
+
+    def _own_echo(self, frame: Frame) -> tuple[int, str] | None:
+        """(tx_ns, sender) when ``frame`` is the echo of one sent here, else None."""
+        queue = self._pending.get(frame.can_id)
+        if not queue:
+            return None
+        data = frame.data
+        for i, (tx, sender, sent) in enumerate(queue):
+            if i >= _MATCH_WINDOW:
+                break
+            if sent == data:
+                for _ in range(i):  # frames of this ID sent before it that never came back
+                    queue.popleft()
+                    self.lost += 1
+                queue.popleft()
+                return tx, sender
+        return None
+
+    def _collect_echoes(self, end: int) -> None:
+        """Log the echoes of frames still in flight at the end (no node sees them)."""
+        deadline = end + self.rig.max_latency_ns + self.rig.latency_jitter_ns + NS // 10
+        now = end
+        while now < deadline and any(self._pending.values()):
+            if self._stage is not None:
+                for release, held in self._stage.due(now):
+                    self._arrive(held, release, now, deliver=False)
+            wake = deadline
+            if self._stage is not None and self._stage.next_release_ns is not None:
+                wake = min(wake, self._stage.next_release_ns)
+            msg = self.bus.recv(max(wake - now, 0) * 1e-9)
+            now = self.clock.now_ns()
+            if msg is not None:
+                self._on_message(msg, now, deliver=False)
+
+
+def open_log(path: Path | None, **options: Any) -> AbstractContextManager[RunLogWriter | None]:
+    """The run's log at ``path`` (RunLogWriter ``options``), or no log: None in the block."""
+    return RunLogWriter(path, **options) if path is not None else nullcontext(None)
+
+
+@contextmanager
+def stop_on_signals(runner: RealTimeRunner) -> Iterator[None]:
+    """While in the block, SIGINT and SIGTERM end the run cleanly instead of killing it.
+
+    A no-op outside the main thread (Python delivers signals to the main thread only).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, _frame: object) -> None:
+        runner.request_stop(f"stopped by {signal.Signals(signum).name}", interrupted=True)
+
+    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, previous in old.items():
+            signal.signal(sig, previous)
+

@@ -1,0 +1,154 @@
+"""Tune the paper's two variables (damping factor, natural frequency) with the bat algorithm,
+each fitness evaluation a whole episode on the rig with the true transport delay.
+
+Fitness: the integral of squared error of the six states over the episode (``EpisodeResult.
+ise``, from a 3 degree tilt by default). An episode that falls ends there and scores
+``FALL_PENALTY * (2 - t_fall / duration)``, in [1000, 2000]: worse than any episode that
+stays up (whose ISE is far below 1000), and the sooner it falls the worse, so the swarm is
+still pulled towards the candidates that hold on longest. Gains that cannot be placed (the
+dominant pair on a pendulum pole) score ``INVALID_PENALTY``.
+
+``delay_s`` is the latency added on the command path; the bus adds its own transmission
+times (about 1.2 ms at 500 kbit/s), which the loop also really has.
+"""
+
+from __future__ import annotations
+
+import functools
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import Executor
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rig.control.design import ZETA_WN_BOUNDS, place_gains
+from rig.control.linear_model import LinearModel
+from rig.errors import ConfigError
+from rig.rig_config import ControllerConfig
+from rig.tuning.bat import BatResult, bat_minimize
+from rig.tuning.executors import InlineExecutor
+
+FALL_PENALTY = 1000.0
+INVALID_PENALTY = 3000.0
+DEFAULT_BOUNDS = ZETA_WN_BOUNDS
+
+
+@dataclass(frozen=True)
+class TuningSpec:
+    delay_s: float = 0.02
+    bounds: tuple[tuple[float, float], tuple[float, float]] = DEFAULT_BOUNDS
+    population: int = 20
+    generations: int = 20
+    loudness: float = 0.5
+    pulse_rate: float = 0.5
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class TuningResult:
+    found: bool  # the best candidate keeps the pendulum up on the rig for the whole episode
+    zeta: float
+    wn: float
+    fitness: float
+    gains: tuple[float, ...]
+    history: tuple[float, ...]
+    evaluations: int
+    wall_time_s: float
+    best_episode: dict[str, Any]
+    bat: BatResult
+
+    def summary(self) -> dict[str, Any]:
+        return {"found": self.found, "zeta": self.zeta, "wn": self.wn, "fitness": self.fitness,
+                "gains": list(self.gains), "history": list(self.history),
+                "evaluations": self.evaluations, "wall_time_s": self.wall_time_s,
+                "best_episode": self.best_episode}
+
+
+_local = threading.local()  # one loaded plant per worker thread/process
+
+
+def _worker_plant(step_ns: int) -> Any:
+    from cosim.plant.fmu_plant import Plant
+
+    plant = getattr(_local, "plant", None)
+    if plant is None or plant.step_ns != step_ns:
+        plant = _local.plant = Plant(step_ns=step_ns)
+    return plant
+
+
+def controller_for(template: Any, zeta: float, wn: float) -> ControllerConfig:
+    gains = place_gains(LinearModel.upright(template.params), zeta, wn)
+    return gains.controller(template.controller.max_force_n)
+
+
+def episode_fitness(template: Any, x: tuple[float, float], log_dir: Path | None = None) -> float:
+    """Fitness of (zeta, wn) on the rig: run the template episode with those gains.
+
+    With ``log_dir``, every episode writes its own MCAP log there (named by its candidate).
+    """
+    from cosim.virtual.episode import run_episode
+
+    zeta, wn = float(x[0]), float(x[1])
+    try:
+        controller = controller_for(template, zeta, wn)
+    except ConfigError:
+        return INVALID_PENALTY
+    cfg = replace(template, controller=controller)
+    log = log_dir / f"zeta{zeta:.9f}-wn{wn:.9f}.mcap" if log_dir is not None else None
+    result = run_episode(cfg, plant=_worker_plant(cfg.rig.plant_step_ns), log_path=log,
+                         measure_delay=False)
+    return fitness_of(result, cfg.duration_s)
+
+
+def fitness_of(result: Any, duration_s: float) -> float:
+    if result.fell:
+        return FALL_PENALTY * (2.0 - result.fall_time_s / duration_s)
+    return float(result.ise)
+
+
+def tune_on_rig(spec: TuningSpec, template: Any, *, executor: Executor | None = None,
+                on_generation: Callable[[int, float, np.ndarray], None] | None = None,
+                best_log: Path | None = None, log_dir: Path | None = None) -> TuningResult:
+    """Run the bat algorithm with rig episodes as fitness; ``template`` is an EpisodeConfig
+    (its controller is replaced per candidate, its rig's command delay set to spec.delay_s).
+
+    ``best_log``: the MCAP log of the best candidate's final episode; ``log_dir``: a log of
+    every fitness episode (what the tuning benchmark measures).
+    """
+    from cosim.studies.rig_eval import with_added_delay
+    from cosim.virtual.episode import run_episode
+
+    template = with_added_delay(template, spec.delay_s)
+    executor = executor or InlineExecutor()
+    fitness = functools.partial(episode_fitness, template, log_dir=log_dir)
+
+    def evaluate_batch(xs: list[np.ndarray]) -> list[float]:
+        return list(executor.map(fitness, [tuple(float(v) for v in x) for x in xs]))
+
+    started = time.perf_counter()
+    bat = bat_minimize(None, spec.bounds, population=spec.population,
+                       generations=spec.generations, loudness=spec.loudness,
+                       pulse_rate=spec.pulse_rate, seed=spec.seed,
+                       evaluate_batch=evaluate_batch, on_generation=on_generation)
+    wall = time.perf_counter() - started
+    zeta, wn = float(bat.best_x[0]), float(bat.best_x[1])
+    try:
+        controller = controller_for(template, zeta, wn)
+    except ConfigError:
+        controller = None
+    best: dict[str, Any] = {}
+    found = False
+    if controller is not None:
+        episode = run_episode(replace(template, controller=controller),
+                              plant=_worker_plant(template.rig.plant_step_ns), log_path=best_log)
+        best = episode.as_dict()
+        found = not episode.fell
+    return TuningResult(found=found, zeta=zeta, wn=wn, fitness=float(bat.best_fitness),
+                        gains=controller.gains if controller else (),
+                        history=tuple(float(h) for h in bat.history),
+                        evaluations=int(bat.evaluations), wall_time_s=wall,
+                        best_episode=best, bat=bat)

@@ -1,0 +1,212 @@
+"""A real rig run's log through the CAN ecosystem and ``dip-rig log``: python-can plugin and BLF
+round trips, info, export, recovery, and files that are not logs."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import can
+import pytest
+
+from cosim.virtual.episode import EpisodeResult
+from rig.bus.frames import TimedFrame
+from rig.canopen.protocol import decode_encoder_tpdo1, decode_rpdo1
+from rig.cli.main import main
+from rig.logs.can_plugin import s_to_ns
+from rig.logs.reader import read_frames, read_metadata, topics
+
+
+@pytest.fixture(scope="module")
+def frames(rig_run_log: tuple[EpisodeResult, Path]) -> list[TimedFrame]:
+    return list(read_frames(rig_run_log[1]))
+
+
+def fields(msg: can.Message) -> tuple[object, ...]:
+    return (msg.arbitration_id, bytes(msg.data), msg.dlc, msg.is_extended_id,
+            msg.is_remote_frame, msg.is_error_frame, msg.is_fd)
+
+
+def reader_fields(tf: TimedFrame) -> tuple[object, ...]:
+    f = tf.frame
+    return (f.can_id, f.data, len(f.data), f.is_extended, f.is_remote, False, False)
+
+
+# -- round trips ---------------------------------------------------------------------------
+
+def test_python_can_and_blf_see_the_frames_the_mcap_reader_returns(
+        rig_run_log: tuple[EpisodeResult, Path], frames: list[TimedFrame], tmp_path: Path) -> None:
+    log = rig_run_log[1]
+    plugin = list(can.LogReader(log))
+    assert [fields(m) for m in plugin] == [reader_fields(tf) for tf in frames]
+    assert [s_to_ns(m.timestamp) for m in plugin] == [tf.rx_ns for tf in frames]  # exact
+
+    assert main(["log", "export", str(log), str(tmp_path / "run.blf")]) == 0
+    blf = list(can.LogReader(tmp_path / "run.blf"))
+    assert [fields(m) for m in blf] == [reader_fields(tf) for tf in frames]
+    # BLF counts ns; the export compensates python-can's truncation, so every time is exact
+    errors = [tf.rx_ns - s_to_ns(m.timestamp) for m, tf in zip(blf, frames, strict=True)]
+    assert set(errors) == {0}
+
+
+@pytest.mark.parametrize("suffix", [".log", ".asc"])
+def test_candump_and_asc_exports_hold_every_frame(
+        rig_run_log: tuple[EpisodeResult, Path], frames: list[TimedFrame], tmp_path: Path,
+        suffix: str) -> None:
+    out = tmp_path / f"run{suffix}"
+    assert main(["log", "export", str(rig_run_log[1]), str(out)]) == 0
+    back = list(can.LogReader(out))
+    assert [(m.arbitration_id, bytes(m.data)) for m in back] == [
+        (tf.frame.can_id, tf.frame.data) for tf in frames]
+    # Both keep 1 us; python-can reads ASC times back from the first frame.
+    t0 = s_to_ns(back[0].timestamp) - frames[0].rx_ns
+    assert max(abs(s_to_ns(m.timestamp) - t0 - tf.rx_ns)
+               for m, tf in zip(back, frames, strict=True)) <= 500
+
+
+def test_csv_export_decodes_with_the_dbc(rig_run_log: tuple[EpisodeResult, Path],
+                                         frames: list[TimedFrame], tmp_path: Path) -> None:
+    out = tmp_path / "run.csv"
+    assert main(["log", "export", str(rig_run_log[1]), str(out)]) == 0
+    with open(out, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == len(frames)
+    for row, tf in zip(rows, frames, strict=True):
+        assert int(row["rx_ns"]) == tf.rx_ns and row["sender"] == tf.sender
+        if tf.frame.can_id == 0x201:
+            assert row["message"] == "DRIVE_RPDO1"
+            cw, torque = decode_rpdo1(tf.frame.data)
+            assert (int(row["DRIVE_RPDO1.Controlword"]), int(row["DRIVE_RPDO1.TargetTorque"])) \
+                == (cw, torque)
+        elif tf.frame.can_id == 0x182:
+            pos, speed = decode_encoder_tpdo1(tf.frame.data)
+            assert int(row["ENC_LOWER_TPDO1.PositionValue"]) == pos
+            assert int(row["ENC_LOWER_TPDO1.SpeedValue"]) == speed
+            assert row["DRIVE_RPDO1.TargetTorque"] == ""
+
+
+def test_csv_export_of_the_logged_signals(rig_run_log: tuple[EpisodeResult, Path],
+                                          tmp_path: Path) -> None:
+    out = tmp_path / "signals.csv"
+    assert main(["log", "export", str(rig_run_log[1]), str(out), "--logged-signals"]) == 0
+    with open(out, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 399 and {r["topic"] for r in rows} == {"/controller/command"}
+
+
+# -- info ----------------------------------------------------------------------------------
+
+def test_info_says_what_the_run_was(rig_run_log: tuple[EpisodeResult, Path],
+                                    frames: list[TimedFrame],
+                                    capsys: pytest.CaptureFixture[str]) -> None:
+    result, log = rig_run_log
+    assert main(["log", "info", str(log), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["finished"] and info["duration_s"] == pytest.approx(2.0)
+    assert {t: c["messages"] for t, c in info["channels"].items()} == topics(log)
+    assert info["senders"] == {"controller": 819, "drive": 818, "encoder_lower": 419,
+                               "encoder_upper": 419}
+    assert info["frames_by_id"]["0x201"] == 399
+    assert json.loads(info["metadata"]["config"]["controller"])["gains"] == list(
+        json.loads(read_metadata(log)["config"]["controller"])["gains"])
+    assert info["delays"]["loop"]["median_s"] == pytest.approx(0.00119, abs=1e-9)
+    # The virtual bus counted the same frame lengths, plus the frames still on the wire at
+    # the end: the log's estimate lies just below.
+    assert info["bitrate"] == 500_000 and info["bitrate_from_log"]
+    assert result.bus_load * 0.999 < info["bus_load"] <= result.bus_load
+
+    assert main(["log", "info", str(log)]) == 0
+    text = capsys.readouterr().out
+    for needle in ("Duration: 2.000000 s", "/can/frames", "2475 messages", "controller 819",
+                   "loop (SYNC -> command at drive)", "Bus load: 26.4", "fmu_sha256="):
+        assert needle in text, needle
+
+
+def test_info_into_a_closed_pipe_stops_quietly(rig_run_log: tuple[EpisodeResult, Path]) -> None:
+    """`dip-rig log info LOG | head -1`: the reader goes away; no error, no traceback."""
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # before it writes: its first write meets a closed pipe
+    try:
+        proc = subprocess.run([sys.executable, "-m", "rig.cli.main", "log", "info",
+                               str(rig_run_log[1])], stdout=write_end, stderr=subprocess.PIPE,
+                              timeout=60, check=False)
+    finally:
+        os.close(write_end)
+    err = proc.stderr.decode()
+    assert proc.returncode == 141 and err == ""
+
+
+# -- recovery ------------------------------------------------------------------------------
+
+def test_recover_a_log_cut_short(rig_run_log: tuple[EpisodeResult, Path], frames: list[TimedFrame],
+                                 tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    data = rig_run_log[1].read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    fixed = tmp_path / "fixed.mcap"
+    assert main(["log", "recover", str(cut), str(fixed)]) == 0
+    assert "bytes of a cut-off chunk lost" in capsys.readouterr().out
+    back = list(read_frames(fixed))
+    assert 0 < len(back) < len(frames) and back == frames[: len(back)]
+    assert main(["log", "info", str(fixed), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["metadata"]["recovery"]["source"] == str(cut)
+    assert main(["replay", "--check", str(fixed)]) == 0  # what is left still re-simulates
+
+
+# -- files that are not logs ---------------------------------------------------------------
+
+def _bad_files(tmp: Path, good: Path) -> dict[str, Path]:
+    data = good.read_bytes()
+    out = {
+        "missing": tmp / "missing.mcap",
+        "empty": tmp / "empty.mcap",
+        "text": tmp / "text.mcap",
+        "magic only": tmp / "magic.mcap",
+        "flipped chunk": tmp / "flipped.mcap",
+        "a directory": tmp / "dir.mcap",
+    }
+    out["empty"].write_bytes(b"")
+    out["text"].write_text("timestamp,id,data\n1.0,0x201,0f00\n")
+    out["magic only"].write_bytes(data[:8] + b"\x00" * 3)
+    damaged = bytearray(data)
+    damaged[len(data) // 2] ^= 0xFF
+    out["flipped chunk"].write_bytes(bytes(damaged))
+    out["a directory"].mkdir()
+    return out
+
+
+@pytest.mark.parametrize("argv", [
+    ["log", "info"], ["log", "export", "{}", "out.blf"], ["log", "export", "{}", "out.csv"],
+    ["log", "recover", "{}", "fixed.mcap"], ["replay", "--interface", "virtual", "--rate", "0"],
+    ["replay", "--check"], ["replay", "--plant"],
+], ids=lambda a: " ".join(a).replace(" {}", ""))
+def test_bad_files_give_one_line_and_exit_2(
+        rig_run_log: tuple[EpisodeResult, Path], tmp_path: Path, argv: list[str],
+        capsys: pytest.CaptureFixture[str]) -> None:
+    for what, path in _bad_files(tmp_path, rig_run_log[1]).items():
+        args = [str(tmp_path / a) if a.startswith("out") or a.startswith("fixed") else a
+                for a in argv]
+        args = [str(path) if a == "{}" else a for a in args]
+        if "{}" not in argv:
+            args.append(str(path))
+        assert main(args) == 2, what
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and "error:" in err, (what, err)
+        assert not (tmp_path / "out.blf").exists() and not (tmp_path / "fixed.mcap").exists()
+
+
+def test_a_python_can_log_has_frames_but_nothing_to_resimulate(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    log = tmp_path / "candump.mcap"
+    with can.Logger(log) as writer:
+        for i in range(5):
+            writer.on_message_received(can.Message(timestamp=1.7e9 + i * 1e-3,
+                                                   arbitration_id=0x123, data=bytes([i])))
+    assert main(["log", "info", str(log)]) == 0
+    assert "assumed, --bitrate" in capsys.readouterr().out
+    assert main(["replay", "--check", str(log)]) == 2
+    assert "no 'config' metadata" in capsys.readouterr().err

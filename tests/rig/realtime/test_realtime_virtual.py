@@ -1,0 +1,356 @@
+"""The real-time rig without kernel CAN: python-can's virtual interface and the software delay
+stage, the runner's stop rules, pacing, clocks, the launcher's command lines, the log merge.
+
+The real SocketCAN path (two processes, netem) is tests/vcan/test_realtime_vcan.py, run in
+User-Mode Linux. Nothing here asserts on wall-clock durations.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import statistics
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+import pytest
+from rig_run import CONTROLLER, THETA1_AGREEMENT_DEG, real_vs_virtual_theta1
+
+from cosim.plant.resim import resimulate_plant
+from cosim.realtime.episode import run_realtime_episode
+from cosim.virtual.episode import EpisodeConfig
+from rig.bus.config import BusOptions, open_bus
+from rig.bus.delay_stage import DelayStage
+from rig.bus.frames import Frame
+from rig.bus.node import Node
+from rig.bus.vcan import kernel_has_can
+from rig.cli.launcher import control_argv, drive_argv, rig_argv, run_realtime_processes
+from rig.cli.main import main, parse_args
+from rig.cli.simulate import rig_config
+from rig.errors import BusError, ConfigError
+from rig.logs.merge import merge_logs
+from rig.logs.reader import frame_latencies_ns, read_frames, read_metadata, read_topic
+from rig.logs.writer import RunLogWriter
+from rig.plant_params import PlantParams
+from rig.realtime.clock import RunClock
+from rig.realtime.pacing import Pacing
+from rig.realtime.runner import RealTimeRunner, RunnerResult, stop_on_signals
+from rig.replay.check import check_controller, scaled_gains
+from rig.rig_config import ControllerConfig, RigConfig
+
+DELAY_S = 0.010
+MS = 1_000_000
+
+
+def _episode(duration_s: float = 4.0) -> EpisodeConfig:
+    return EpisodeConfig(controller=CONTROLLER, rig=RigConfig().with_delay(command_s=DELAY_S),
+                         duration_s=duration_s)
+
+
+def _virtual(delay_stage: bool = True) -> BusOptions:
+    return BusOptions(interface="virtual", channel=f"rt-{os.getpid()}-{time.monotonic_ns()}",
+                      delay_stage=delay_stage)
+
+
+@pytest.fixture(scope="module")
+def virtual_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Any, RunnerResult, Path]:
+    log = tmp_path_factory.mktemp("rt") / "rt.mcap"
+    result, runner = run_realtime_episode(_episode(), _virtual(), log_path=log)
+    return result, runner, log
+
+
+# --- a real-time episode in one process, on the virtual bus -------------------------------
+def test_a_short_real_time_run_holds_the_pendulum(virtual_run: tuple[Any, RunnerResult, Path]
+                                                  ) -> None:
+    result, runner, _ = virtual_run
+    assert result.stabilized and not result.fell, result
+    assert result.sim_time_s >= 4.0
+    assert result.controller["commands"] > 700
+    assert runner.stop_reason == "the controller stopped the network (NMT stop)" or \
+        runner.stop_reason == "ran its duration"
+    assert runner.unconfirmed == 0 and runner.logged == runner.sent
+
+
+def test_the_delay_stage_makes_the_configured_delay(virtual_run: tuple[Any, RunnerResult, Path]
+                                                    ) -> None:
+    _, _, log = virtual_run
+    command = frame_latencies_ns(log, 0x201)
+    assert min(command) >= DELAY_S * 1e9  # never released early
+    assert abs(statistics.median(command) * 1e-9 - DELAY_S) < 1e-3
+    assert statistics.median(frame_latencies_ns(log, 0x181)) < 1 * MS  # not a delayed ID
+    config = read_metadata(log)["config"]
+    assert config["delay_made_by"] == "software delay stage" and config["side"] == "both"
+
+
+def test_pacing_is_in_the_result_and_the_log(virtual_run: tuple[Any, RunnerResult, Path]
+                                            ) -> None:
+    _, runner, log = virtual_run
+    pacing = runner.pacing
+    assert pacing["cycles"] > 700 and pacing["control_period_s"] == 0.005
+    for key in ("period_jitter", "lateness", "rx_handling"):
+        stats = pacing[key]
+        assert isinstance(stats, dict) and stats["count"] > 0
+        assert 0 <= stats["median_s"] <= stats["p99_s"] <= stats["max_s"]
+    assert isinstance(pacing["overruns"], int) and 0 < pacing["load"] < 1  # type: ignore[operator]
+    summary = read_metadata(log)["summary"]
+    assert '"period_jitter"' in summary["realtime"] and summary["real_time_factor"]
+
+
+def test_real_time_agrees_with_virtual_time(virtual_run: tuple[Any, RunnerResult, Path],
+                                            tmp_path: Path) -> None:
+    _, _, log = virtual_run
+    _, common, worst = real_vs_virtual_theta1(log, _episode(), tmp_path / "virtual.mcap")
+    assert common >= 3990
+    assert worst < THETA1_AGREEMENT_DEG, f"max |dtheta1| {worst:.4f} deg"
+
+
+def test_the_log_names_the_bus_the_frames_were_on(virtual_run: tuple[Any, RunnerResult, Path]
+                                                  ) -> None:
+    _, _, log = virtual_run
+    channel = read_metadata(log)["config"]["bus.channel"]
+    with can.LogReader(log) as reader:
+        assert {msg.channel for msg in reader} == {channel}
+
+
+def test_the_real_time_log_re_simulates_bit_for_bit(virtual_run: tuple[Any, RunnerResult, Path]
+                                                    ) -> None:
+    """Nodes handle each frame as of its rx time, the plant steps as in virtual time: the
+    recorded commands drive a fresh plant along the recorded trajectory exactly, and the
+    rebuilt controller answers the recorded feedback with the recorded commands."""
+    _, _, log = virtual_run
+    plant = resimulate_plant(log)
+    assert plant.states >= 4000
+    assert plant.max_state_deviation == 0.0 and plant.max_force_deviation_n == 0.0, \
+        plant.describe()
+    check = check_controller(log)
+    assert check.ok, check.describe()
+    assert check.by_id[0x201] > 700 and check.tx_lag_ns is not None
+    assert 0 <= check.tx_lag_ns[0] <= check.tx_lag_ns[1]  # sent after the event, never before
+    changed = check_controller(log, lambda c: scaled_gains(c, 1.01))
+    assert changed.first_difference is not None
+    assert changed.first_difference.expected is not None
+    assert changed.first_difference.expected.frame.can_id == 0x201
+
+
+# --- the runner's rules, with small nodes -------------------------------------------------
+class _Talker(Node):
+    """Sends one frame when started; remembers what it hears."""
+
+    def __init__(self, name: str, can_id: int, accepts: set[int]) -> None:
+        super().__init__()
+        self.name, self._id, self.accepts = name, can_id, frozenset(accepts)
+        self.heard: list[Frame] = []
+
+    def start(self, now_ns: int) -> None:
+        self.port.send(Frame(self._id, b"\x01"))
+
+    def on_frame(self, frame: Frame, now_ns: int) -> None:
+        self.heard.append(frame)
+
+
+def _runner(bus: can.BusABC, nodes: list[Node], **kwargs: Any) -> RealTimeRunner:
+    return RealTimeRunner(bus, nodes, rig=RigConfig(), clock=RunClock(), **kwargs)
+
+
+def test_frames_reach_the_other_local_nodes_and_are_logged_once(tmp_path: Path) -> None:
+    a, b = _Talker("a", 0x101, {0x102}), _Talker("b", 0x102, {0x101, 0x102})
+    bus = open_bus(_virtual())
+    with bus, RunLogWriter(tmp_path / "n.mcap") as log:
+        result = _runner(bus, [a, b], log=log).run(_now_plus(0.1))
+    assert [f.can_id for f in a.heard] == [0x102]
+    assert [f.can_id for f in b.heard] == [0x101]  # not its own frame
+    assert result.sent == result.logged == 2 and result.foreign == 0
+    frames = list(read_frames(tmp_path / "n.mcap"))
+    assert sorted((tf.frame.can_id, tf.sender) for tf in frames) == [(0x101, "a"), (0x102, "b")]
+    assert all(tf.rx_ns >= tf.tx_ns for tf in frames)
+
+
+def _now_plus(seconds: float) -> int:
+    return round(seconds * 1e9)  # RunClock() counts from its creation: ~ run start
+
+
+def test_a_silent_other_side_stops_the_run_with_a_clear_reason() -> None:
+    options = _virtual(delay_stage=False)
+    listener = _Talker("me", 0x101, {0x181})
+    with open_bus(options) as bus, can.Bus(interface="virtual", channel=options.channel) as peer:
+        def talk() -> None:
+            for i in range(3):
+                peer.send(can.Message(arbitration_id=0x181, data=bytes([i]),
+                                      is_extended_id=False))
+                time.sleep(0.02)
+
+        thread = threading.Thread(target=talk)
+        thread.start()
+        result = _runner(bus, [listener], remote="the peer",
+                         silence_timeout_ns=200 * MS).run(_now_plus(30))
+        thread.join()
+    assert result.remote_lost and not result.interrupted
+    assert result.stop_reason.startswith("the peer went silent: no frame from it for")
+    assert result.foreign == 3 and len(listener.heard) == 3
+
+
+def test_a_missing_other_side_stops_the_run_after_the_startup_wait() -> None:
+    with open_bus(_virtual(delay_stage=False)) as bus:
+        result = _runner(bus, [_Talker("me", 0x101, set())], remote="the peer",
+                         startup_timeout_ns=100 * MS).run(_now_plus(30))
+    assert result.remote_lost
+    assert result.stop_reason.startswith("never heard from the peer in")
+
+
+def test_sigterm_ends_the_run_cleanly() -> None:
+    before = signal.getsignal(signal.SIGTERM)
+    with open_bus(_virtual(delay_stage=False)) as bus:
+        runner = _runner(bus, [_Talker("me", 0x101, set())])
+        timer = threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGTERM))
+        with stop_on_signals(runner):
+            timer.start()
+            result = runner.run(_now_plus(30))
+    timer.join()
+    assert result.interrupted and result.stop_reason == "stopped by SIGTERM"
+    assert signal.getsignal(signal.SIGTERM) is before  # restored
+
+
+# --- pieces -------------------------------------------------------------------------------
+def test_delay_stage_holds_delayed_ids_in_order() -> None:
+    stage: DelayStage[str] = DelayStage(RigConfig().with_delay(command_s=0.01))
+    assert stage.hold(0x181, 5, "feedback") is None  # not delayed: handle it now
+    assert stage.hold(0x201, 100, "first") == 100 + 10 * MS
+    assert stage.hold(0x201, 200, "second") == 200 + 10 * MS
+    assert list(stage.due(100 + 10 * MS - 1)) == []
+    assert stage.next_release_ns == 100 + 10 * MS
+    assert [item for _, item in stage.due(300 + 10 * MS)] == ["first", "second"]
+    assert len(stage) == 0 and stage.next_release_ns is None
+    with pytest.raises(ConfigError, match="fixed delays only"):
+        DelayStage(RigConfig(latency_jitter_ns=1000))
+
+
+def test_pacing_reports_jitter_lateness_and_overruns() -> None:
+    pacing = Pacing("sync", 5 * MS)
+    for due, late in ((0, 100_000), (5 * MS, 300_000), (10 * MS, 100_000), (15 * MS, 6 * MS)):
+        pacing.fired("sync", due, due + late)
+    pacing.fired("heartbeat", 0, 9 * MS)  # another timer: not the control period
+    s = pacing.summary(wall_ns=100 * MS, busy_ns=10 * MS)
+    assert s["cycles"] == 4 and s["overruns"] == 1 and s["load"] == pytest.approx(0.1)
+    jitter: Any = s["period_jitter"]
+    assert jitter["count"] == 3 and jitter["max_s"] == pytest.approx(5.9e-3)
+    assert jitter["median_s"] == pytest.approx(0.2e-3)
+    lateness: Any = s["lateness"]
+    assert lateness["max_s"] == pytest.approx(6e-3) and lateness["min_s"] == pytest.approx(1e-4)
+
+
+def test_run_clock_puts_python_can_timestamps_on_the_run_clock() -> None:
+    clock = RunClock()
+    shared = RunClock(clock.epoch_ns)  # a second process given the same epoch
+    before = clock.now_ns()
+    stamped = clock.from_timestamp(time.time())
+    after = shared.now_ns()
+    assert before - MS < stamped < after + MS
+    clock.refresh()
+    assert clock.offset_drift_ns < MS
+
+
+def test_who_makes_the_delay() -> None:
+    delayed, plain = RigConfig().with_delay(command_s=0.01), RigConfig()
+    assert BusOptions().delay_made_by(delayed) == "kernel netem"
+    assert BusOptions(delay_stage=True).delay_made_by(delayed) == "software delay stage"
+    assert BusOptions(interface="virtual").delay_made_by(plain) == "none"
+    with pytest.raises(ConfigError, match="cannot delay frames by itself: add --delay-stage"):
+        BusOptions(interface="virtual").delay_made_by(delayed)
+
+
+def test_buses_that_cannot_open_say_why() -> None:
+    with pytest.raises(BusError, match="python-can cannot open the no-such-bus interface"):
+        open_bus(BusOptions(interface="no-such-bus"))
+    if not kernel_has_can():
+        with pytest.raises(BusError, match="this kernel has no CAN support"):
+            open_bus(BusOptions())
+
+
+# --- the launcher's command lines and the merge -------------------------------------------
+def test_side_command_lines_rebuild_the_configuration() -> None:
+    cfg = EpisodeConfig(controller=ControllerConfig(gains=(1.5, -2.0, 3.25, 4.0, -5.0, 6.125),
+                                                    max_force_n=80.0, description="mine"),
+                        rig=RigConfig(seed=3, encoder_noise_counts=0.5, control_period_ns=4 * MS,
+                                      bitrate=250_000).with_delay(0.012, 0.003),
+                        params=PlantParams(m1=0.4), duration_s=2.5, theta1_deg=2.0)
+    bus = BusOptions(interface="socketcan", channel="vcan7", delay_stage=True)
+    drive = parse_args(drive_argv(cfg, bus, log=Path("d.mcap"), clock=(42, -7),
+                                  ready_file=Path("r"), startup_timeout_s=9.0))
+    control = parse_args(control_argv(cfg, bus, log=Path("c.mcap"), clock=(42, -7),
+                                      startup_timeout_s=9.0))
+    for args in (drive, control):
+        assert rig_config(args) == cfg.rig
+        assert (args.epoch_ns, args.clock_offset_ns) == (42, -7)
+        assert (args.interface, args.channel, args.delay_stage) == ("socketcan", "vcan7", True)
+    assert dict(drive.param) == {"m1": 0.4}
+    assert (drive.duration, drive.theta1, drive.theta2) == (2.5, 2.0, 3.0)
+    assert control.gains == cfg.controller.gains and control.max_force == 80.0
+    assert control.description == "mine"
+    with pytest.raises(ConfigError, match="cannot pass"):
+        rig_argv(RigConfig(apply_at_sync=True))
+
+
+def _side_log(path: Path, side: str, epoch_ns: int, frames: list[tuple[int, int, int]]) -> None:
+    with RunLogWriter(path) as log:
+        log.metadata("config", {"rig": RigConfig().as_json(), "side": side,
+                                "clock.epoch_monotonic_ns": str(epoch_ns)})
+        for can_id, tx, rx in frames:
+            log.frame(Frame(can_id, b"\x00"), tx, rx, side)
+        log.signals(f"/{side}/x", frames[0][2], {"v": 1.0})
+        log.close({"side": side})
+
+
+def test_merge_puts_every_frame_once_on_one_clock(tmp_path: Path) -> None:
+    _side_log(tmp_path / "d.mcap", "drive", 1000, [(0x181, 10, 20), (0x181, 5010, 5020)])
+    _side_log(tmp_path / "c.mcap", "control", 0, [(0x080, 0, 30), (0x201, 1040, 11040)])
+    sides = merge_logs([tmp_path / "d.mcap", tmp_path / "c.mcap"], tmp_path / "m.mcap",
+                       {"verdict": "ok"})
+    assert [(s.side, s.shift_ns, s.frames, s.complete) for s in sides] == \
+        [("drive", 1000, 2, True), ("control", 0, 2, True)]
+    merged = [(tf.frame.can_id, tf.tx_ns, tf.rx_ns) for tf in read_frames(tmp_path / "m.mcap")]
+    assert merged == [(0x080, 0, 30), (0x181, 1010, 1020), (0x181, 6010, 6020),
+                      (0x201, 1040, 11040)]
+    meta = read_metadata(tmp_path / "m.mcap")
+    assert meta["config"]["side"] == "merged" and meta["config"]["sides"] == "drive,control"
+    assert meta["drive.summary"]["side"] == "drive" and meta["summary"]["verdict"] == "ok"
+    assert [t for t, _ in read_topic(tmp_path / "m.mcap", "/drive/x")] == [1020]
+
+
+def test_a_side_log_is_not_re_simulated(tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                                        ) -> None:
+    """One side's log lacks the other side's frames: say so, rather than report a mismatch."""
+    _side_log(tmp_path / "d.mcap", "drive", 0, [(0x181, 10, 20)])
+    for mode in ("--check", "--plant"):
+        assert main(["replay", mode, str(tmp_path / "d.mcap")]) == 2
+        assert "is the drive side's own log" in capsys.readouterr().err
+
+
+def test_the_sides_must_agree_on_the_rig(tmp_path: Path) -> None:
+    _side_log(tmp_path / "d.mcap", "drive", 0, [(0x181, 10, 20)])
+    with RunLogWriter(tmp_path / "c.mcap") as log:
+        log.metadata("config", {"rig": RigConfig(seed=1).as_json(), "side": "control"})
+    with pytest.raises(ConfigError, match="different rig configurations"):
+        merge_logs([tmp_path / "d.mcap", tmp_path / "c.mcap"], tmp_path / "m.mcap")
+
+
+# --- the command line -----------------------------------------------------------------------
+def test_simulate_realtime_on_virtual_needs_the_delay_stage(capsys: pytest.CaptureFixture[str]
+                                                            ) -> None:
+    assert main(["simulate", "--realtime", "--interface", "virtual", "--delay", "0.01",
+                 "--no-log"]) == 2
+    assert "add --delay-stage" in capsys.readouterr().err
+
+
+def test_two_processes_cannot_share_the_virtual_bus(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="connects one process only"):
+        run_realtime_processes(_episode(), _virtual(), tmp_path / "x.mcap")
+
+
+def test_vcan_up_without_kernel_can_says_what_to_do(capsys: pytest.CaptureFixture[str]) -> None:
+    if kernel_has_can():
+        pytest.skip("this kernel has CAN")
+    assert main(["vcan", "up", "--delay", "0.01"]) == 2
+    assert "no CAN support; run the tests through tests/uml" in capsys.readouterr().err
