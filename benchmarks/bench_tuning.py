@@ -21,6 +21,7 @@ from _timing import table
 
 from cosim.studies.paper_model import tune_paper
 from cosim.virtual.episode import EpisodeConfig
+from cosim.virtual.episode_runner import VirtualEpisodeRunner
 from rig.rig_config import ControllerConfig
 from rig.tuning.tuner import TuningSpec, tune_on_rig
 
@@ -33,7 +34,8 @@ def main() -> None:
     ap.add_argument("--no-unlogged", action="store_true", help="skip the unlogged rig tuning")
     args = ap.parse_args()
     spec = TuningSpec(delay_s=args.delay)
-    template = EpisodeConfig(controller=ControllerConfig(gains=(0.0,) * 6), duration_s=10.0)
+    template = VirtualEpisodeRunner(
+        EpisodeConfig(controller=ControllerConfig(gains=(0.0,) * 6), duration_s=10.0))
 
     with tempfile.TemporaryDirectory() as tmp:
         logs = Path(tmp)

@@ -6,7 +6,8 @@ stepped to exactly that instant by a part step, then goes on to the next grid po
 logged, and the observer called, on the grid only, so virtual and real time give the same
 ``/plant/state`` grid and can be compared point by point.
 
-The virtual-time master (cosim.virtual.master) calls :meth:`PlantStepper.advance` with virtual time; the
+The virtual-time master (cosim.virtual.master)
+calls :meth:`PlantStepper.advance` with virtual time; the
 real-time plant side (cosim.realtime.plant_side) with the wall-clock time since the plant started.
 
 Call sequence: ``plant.start(...)`` -> ``PlantStepper(plant, ...)`` -> ``advance(t)`` with

@@ -21,13 +21,14 @@ import functools
 import statistics
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 
-from cosim.studies.rig_eval import lqr_controller, with_added_delay
-from cosim.virtual.episode import EpisodeConfig, run_episode
+from cosim.studies.rig_eval import lqr_controller
+from cosim.virtual.episode import EpisodeConfig
+from cosim.virtual.episode_runner import VirtualEpisodeRunner
 from rig.tuning.tuner import (
     DEFAULT_BOUNDS,
     TuningSpec,
@@ -79,8 +80,9 @@ class BaselineSummary:
 class _Counted:
     """The rig fitness, counting its calls (an optimizer's own count is not trusted)."""
 
-    def __init__(self, template: EpisodeConfig) -> None:
-        self._fitness = functools.partial(episode_fitness, template)
+    def __init__(self, template: EpisodeConfig, added_delay_s: float) -> None:
+        self._fitness = functools.partial(episode_fitness, VirtualEpisodeRunner(template),
+                                          added_delay_s)
         self.calls = 0
 
     def __call__(self, x: Any) -> float:
@@ -89,7 +91,7 @@ class _Counted:
 
 
 def _ours(template: EpisodeConfig, spec: TuningSpec) -> BaselineRun:
-    r = tune_on_rig(spec, template)
+    r = tune_on_rig(spec, VirtualEpisodeRunner(template))
     return BaselineRun("bat", spec.seed, r.fitness, r.zeta, r.wn, r.evaluations, r.wall_time_s)
 
 
@@ -98,7 +100,7 @@ def _niapy(template: EpisodeConfig, spec: TuningSpec) -> BaselineRun:
     from niapy.problems import Problem
     from niapy.task import Task
 
-    fitness = _Counted(template)
+    fitness = _Counted(template, spec.delay_s)
 
     class _RigProblem(Problem):  # niapy is untyped: Problem is Any
         def _evaluate(self, x: Any) -> float:
@@ -120,7 +122,7 @@ def _niapy(template: EpisodeConfig, spec: TuningSpec) -> BaselineRun:
 def _differential_evolution(template: EpisodeConfig, spec: TuningSpec) -> BaselineRun:
     from scipy.optimize import differential_evolution
 
-    fitness = _Counted(template)
+    fitness = _Counted(template, spec.delay_s)
     popsize = max(1, spec.population // 2)  # scipy's population is popsize x 2 variables
     started = time.perf_counter()
     res = differential_evolution(fitness, list(spec.bounds), popsize=popsize,
@@ -131,10 +133,9 @@ def _differential_evolution(template: EpisodeConfig, spec: TuningSpec) -> Baseli
 
 
 def _lqr(template: EpisodeConfig, spec: TuningSpec) -> BaselineRun:
-    cfg = replace(template, controller=lqr_controller(template))
     started = time.perf_counter()
-    result = run_episode(cfg)
-    return BaselineRun("lqr", spec.seed, fitness_of(result, cfg.duration_s), None, None, 1,
+    result = VirtualEpisodeRunner(template).run(lqr_controller(template), spec.delay_s)
+    return BaselineRun("lqr", spec.seed, fitness_of(result, template.duration_s), None, None, 1,
                        time.perf_counter() - started)
 
 
@@ -154,15 +155,13 @@ def run_baselines(template: EpisodeConfig, delay_s: float, seeds: int, *,
     ``reuse``: runs already made with this very template, delay and budget (the report's own
     bat tuning, say), keyed by (method, seed), taken instead of running them again.
     """
-    cfg = with_added_delay(template, delay_s)
     out = []
     for method in methods:
         runs = []
         for seed in range(1 if method == "lqr" else seeds):
             spec = TuningSpec(delay_s=delay_s, bounds=DEFAULT_BOUNDS, population=population,
                               generations=generations, seed=seed)
-            run = (reuse or {}).get((method, seed)) or _RUNNERS[method](
-                template if method == "bat" else cfg, spec)
+            run = (reuse or {}).get((method, seed)) or _RUNNERS[method](template, spec)
             runs.append(run)
             if on_run is not None:
                 on_run(run)

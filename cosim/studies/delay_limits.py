@@ -23,8 +23,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any, Literal
 
-from cosim.studies.rig_eval import RigJudge, gain_matrix, with_added_delay
+from cosim.studies.rig_eval import RigJudge, gain_matrix
 from cosim.virtual.episode import EpisodeConfig, run_episode
+from cosim.virtual.episode_runner import VirtualEpisodeRunner, with_added_delay
 from rig.control.predictor import PredictorControllerNode
 from rig.control.predictor_margin import mismatch_tolerance
 from rig.rig_config import ControllerConfig
@@ -72,11 +73,10 @@ def bisect_delay(holds: Callable[[float], bool], top_s: float, resolution_s: flo
 
 def static_holds(judge: RigJudge, controller: ControllerConfig, start: Start
                  ) -> Callable[[float], bool]:
-    template = start_template(judge, start)
+    runner = VirtualEpisodeRunner(start_template(judge, start), judge.plant)
 
     def holds(added_s: float) -> bool:
-        cfg = replace(with_added_delay(template, added_s), controller=controller)
-        return run_episode(cfg, plant=judge.plant, measure_delay=False).stabilized
+        return runner.run(controller, added_s).stabilized
 
     return holds
 

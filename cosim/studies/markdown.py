@@ -6,13 +6,10 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
 
+from cosim.studies.paper_results import PaperReport
 from cosim.studies.table import DELAYS_S, PAPER_TABLE_II, TableRow
 from rig.tuning.tuner import FALL_PENALTY
-
-if TYPE_CHECKING:
-    from cosim.studies.report import PaperReport
 
 _SOURCE_NAMES = {"published": "paper, as published",
                  "pade-printed": "paper set-up, Pade as printed",

@@ -14,13 +14,12 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
-from typing import Any
 
 from cosim.plant.fmu_plant import Plant
-from cosim.studies.baselines import BaselineSummary, bat_run_of, run_baselines
-from cosim.studies.delay_limits import DelayLimit, MismatchStudy, delay_limits, mismatch_study
+from cosim.studies.baselines import bat_run_of, run_baselines
+from cosim.studies.delay_limits import delay_limits, mismatch_study
 from cosim.studies.figures import (
     CasePoint,
     CaseTraces,
@@ -30,6 +29,7 @@ from cosim.studies.figures import (
     pade_trace,
     trace_from_log,
 )
+from cosim.studies.paper_results import PaperReport, ReportSettings
 from cosim.studies.rig_eval import (
     RigJudge,
     first_torque_s,
@@ -37,64 +37,11 @@ from cosim.studies.rig_eval import (
     lqr_controller,
     measure_base_loop_delay,
 )
-from cosim.studies.table import PAPER_TABLE_II, Budget, TableRow, table_ii
+from cosim.studies.table import PAPER_TABLE_II, table_ii
 from cosim.virtual.episode import EpisodeConfig
 from rig.rig_config import ControllerConfig
-from rig.tuning.tuner import controller_for
 
 Progress = Callable[[str], None]
-
-
-@dataclass(frozen=True)
-class ReportSettings:
-    budget: Budget = field(default_factory=Budget)
-    seeds: int = 3  # baselines: seeds 0..seeds-1 per optimizer
-    check_duration_s: float = 10.0  # every "held on the rig" episode
-    static_resolution_s: float = 2.5e-4
-    predictor_resolution_s: float = 2e-3
-    mismatch_delay_s: float = 0.2
-    mismatch_errors: tuple[float, ...] = (-0.05, -0.03, -0.02, -0.01, -0.005, 0.0, 0.005,
-                                          0.01, 0.02, 0.03, 0.05)
-    quick: bool = False
-
-    @classmethod
-    def quick_settings(cls, seeds: int = 2) -> ReportSettings:
-        return cls(budget=Budget(population=6, generations=3, tuning_duration_s=4.0),
-                   seeds=seeds, static_resolution_s=1e-3, predictor_resolution_s=2e-2,
-                   mismatch_errors=(-0.05, 0.0, 0.05), quick=True)
-
-
-@dataclass
-class PaperReport:
-    settings: ReportSettings
-    base_loop_delay_s: float
-    free_fall_s: float | None  # the tilt start with no control at all falls after this, s
-    rows: list[TableRow]
-    baseline_delay_s: float
-    baselines: list[BaselineSummary]
-    limits: list[DelayLimit]
-    mismatch: MismatchStudy
-    figures: dict[str, str] = field(default_factory=dict)  # name -> file name in the folder
-    # per case delay: when the first non-zero torque reached the drive in its delayed episode
-    first_torque_s: dict[float, float | None] = field(default_factory=dict)
-    timings_s: dict[str, float] = field(default_factory=dict)
-
-    def row(self, source: str, delay_s: float) -> TableRow:
-        return next(r for r in self.rows if r.source == source and r.delay_s == delay_s)
-
-    def as_dict(self) -> dict[str, Any]:
-        s = self.settings
-        return {"settings": {"budget": dict(s.budget.__dict__), "seeds": s.seeds,
-                             "check_duration_s": s.check_duration_s, "quick": s.quick,
-                             "mismatch_delay_s": s.mismatch_delay_s},
-                "base_loop_delay_s": self.base_loop_delay_s, "free_fall_s": self.free_fall_s,
-                "table_ii": [r.as_dict() for r in self.rows],
-                "baseline_delay_s": self.baseline_delay_s,
-                "baselines": [b.as_dict() for b in self.baselines],
-                "delay_limits": [lim.as_dict() for lim in self.limits],
-                "mismatch": self.mismatch.as_dict(), "figures": self.figures,
-                "first_torque_s": {str(k): v for k, v in self.first_torque_s.items()},
-                "timings_s": self.timings_s}
 
 
 def _figures(report: PaperReport, judge: RigJudge, out: Path) -> None:
@@ -102,7 +49,7 @@ def _figures(report: PaperReport, judge: RigJudge, out: Path) -> None:
     logs.mkdir(parents=True, exist_ok=True)
     cases = []
     for i, pub in enumerate(PAPER_TABLE_II, start=1):
-        controller = controller_for(judge.template, pub.zeta, pub.wn)
+        controller = judge.controller_for(pub.zeta, pub.wn)
         traces = []
         for added, label in ((0.0, "rig, no added delay"),
                              (pub.delay_s, f"rig, true delay {pub.delay_s:g} s")):
@@ -164,9 +111,9 @@ def build_report(settings: ReportSettings, out: Path, *,
         lap("baselines")
         lqr = lqr_controller(template)
         statics = {f"bat-tuned on the rig ({first:g} s)":
-                   controller_for(template, tunings[first].zeta, tunings[first].wn),
-                   "paper's Table II case 1": controller_for(
-                       template, PAPER_TABLE_II[0].zeta, PAPER_TABLE_II[0].wn),
+                   judge.controller_for(tunings[first].zeta, tunings[first].wn),
+                   "paper's Table II case 1": judge.controller_for(
+                       PAPER_TABLE_II[0].zeta, PAPER_TABLE_II[0].wn),
                    "LQR": lqr}
         limits = delay_limits(judge, statics, lqr,
                               static_resolution_s=settings.static_resolution_s,

@@ -4,7 +4,8 @@ given true delay, and what delay margin does the linear theory give it.
 Two delays must not be confused. The rig's ``--delay`` (``command_delay_ns``) is ADDED on the
 command path; the bus itself adds the frames' transmission times, so the loop the plant sees
 (sensor sample at SYNC -> command at the drive) is the added delay plus a base loop delay
-that is measured here from a logged episode, not assumed. ``rig.control.delay_margin.delay_margin`` speaks
+that is measured here from a logged episode, not assumed.
+``rig.control.delay_margin.delay_margin`` speaks
 of that total loop delay.
 """
 
@@ -20,6 +21,7 @@ from numpy.typing import NDArray
 
 from cosim.plant.fmu_plant import Plant
 from cosim.virtual.episode import EpisodeConfig, EpisodeResult, run_episode
+from cosim.virtual.episode_runner import VirtualEpisodeRunner, with_added_delay
 from rig.canopen.protocol import CobId, decode_rpdo1
 from rig.control.delay_margin import delay_margin
 from rig.control.design import lqr_gains
@@ -27,16 +29,12 @@ from rig.control.linear_model import LinearModel
 from rig.errors import ConfigError
 from rig.logs.reader import read_frames
 from rig.rig_config import ControllerConfig
+from rig.tuning.tuner import controller_for
 
 
 def gain_matrix(gains: tuple[float, ...]) -> NDArray[np.float64]:
     """K as a 1 x 6 matrix (N per SI state unit) from a ControllerConfig's gains."""
     return np.atleast_2d(np.asarray(gains, dtype=np.float64))
-
-
-def with_added_delay(cfg: EpisodeConfig, added_delay_s: float) -> EpisodeConfig:
-    """``cfg`` with ``added_delay_s`` (s) on the command path, feedback delay kept."""
-    return replace(cfg, rig=cfg.rig.with_command_delay(added_delay_s))
 
 
 def lqr_controller(template: EpisodeConfig) -> ControllerConfig:
@@ -101,10 +99,18 @@ class RigJudge:
     def margin_total_s(self, gains: tuple[float, ...]) -> float:
         return delay_margin(self.model, gain_matrix(gains), self.period_s)
 
+    @property
+    def runner(self) -> VirtualEpisodeRunner:
+        return VirtualEpisodeRunner(self.template, self.plant)
+
+    def controller_for(self, zeta: float, wn: float) -> ControllerConfig:
+        """The pole-placement (zeta, wn) controller for this plant and saturation."""
+        return controller_for(self.template.params, self.template.controller.max_force_n,
+                              zeta, wn)
+
     def episode(self, controller: ControllerConfig, added_delay_s: float, *,
                 log_path: Path | None = None) -> EpisodeResult:
-        cfg = replace(with_added_delay(self.template, added_delay_s), controller=controller)
-        return run_episode(cfg, plant=self.plant, log_path=log_path, measure_delay=False)
+        return self.runner.run(controller, added_delay_s, log_path=log_path)
 
     def free_fall_time_s(self) -> float | None:
         """When the pendulum falls with no control at all (zero gains), s; None: it stays."""

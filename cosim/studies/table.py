@@ -22,9 +22,10 @@ from typing import Any, Literal
 from cosim.studies.paper_model import pade_closed_loop, tune_paper
 from cosim.studies.rig_eval import RigCheck, RigJudge, gain_matrix
 from cosim.virtual.episode import EpisodeConfig
+from cosim.virtual.episode_runner import VirtualEpisodeRunner
 from rig.errors import ConfigError
 from rig.tuning.bat import BatResult
-from rig.tuning.tuner import TuningResult, TuningSpec, controller_for, tune_on_rig
+from rig.tuning.tuner import TuningResult, TuningSpec, tune_on_rig
 
 Source = Literal["published", "pade-printed", "pade-corrected", "rig"]
 SOURCES: tuple[Source, ...] = ("published", "pade-printed", "pade-corrected", "rig")
@@ -80,7 +81,7 @@ class Budget:
 
 def _pade_stable(judge: RigJudge, zeta: float, wn: float, delay_s: float) -> bool | None:
     try:
-        gains = controller_for(judge.template, zeta, wn).gains
+        gains = judge.controller_for(zeta, wn).gains
     except ConfigError:
         return None
     return pade_closed_loop(judge.model, gain_matrix(gains), delay_s, "corrected").plant_stable()
@@ -95,7 +96,7 @@ def _row(judge: RigJudge, source: Source, delay_s: float, computation_s: float, 
          wn: float, fitness: float | None, history: tuple[float, ...],
          evaluated_range: float | None = None) -> TableRow:
     try:
-        controller = controller_for(judge.template, zeta, wn)
+        controller = judge.controller_for(zeta, wn)
     except ConfigError:
         check = None
     else:
@@ -110,7 +111,7 @@ def tune_rig_case(judge: RigJudge, delay_s: float, budget: Budget) -> TuningResu
     spec = TuningSpec(delay_s=delay_s, population=budget.population,
                       generations=budget.generations, seed=budget.seed)
     template: EpisodeConfig = replace(judge.template, duration_s=budget.tuning_duration_s)
-    return tune_on_rig(spec, template)
+    return tune_on_rig(spec, VirtualEpisodeRunner(template, judge.plant))
 
 
 def table_ii(judge: RigJudge, budget: Budget, *,

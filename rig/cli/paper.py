@@ -27,7 +27,8 @@ def add_parsers(sub: Any) -> None:
 
 
 def _paper(args: argparse.Namespace) -> int:
-    from cosim.studies.report import ReportSettings, build_report
+    from cosim.studies.paper_results import ReportSettings
+    from cosim.studies.report import build_report
     from rig.errors import ConfigError
 
     if args.seeds is not None and args.seeds < 1:

@@ -22,7 +22,8 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--loudness", type=float, default=0.5)
     p.add_argument("--pulse-rate", type=float, default=0.5)
     p.add_argument("--zeta-bounds", type=float, nargs=2, metavar=("LO", "HI"),
-                   help="search box for the damping factor (default: rig.control.design.ZETA_WN_BOUNDS)")
+                   help="search box for the damping factor "
+                        "(default: rig.control.design.ZETA_WN_BOUNDS)")
     p.add_argument("--wn-bounds", type=float, nargs=2, metavar=("LO", "HI"),
                    help="search box for the natural frequency, rad/s (default: the same)")
     p.add_argument("--duration", type=float, default=10.0, metavar="SECONDS",
@@ -40,6 +41,7 @@ def add_parsers(sub: Any) -> None:
 
 def _tune(args: argparse.Namespace) -> int:
     from cosim.virtual.episode import EpisodeConfig
+    from cosim.virtual.episode_runner import VirtualEpisodeRunner
     from rig.rig_config import ControllerConfig
     from rig.tuning.executors import make_executor
     from rig.tuning.tuner import DEFAULT_BOUNDS, TuningSpec, tune_on_rig
@@ -65,7 +67,8 @@ def _tune(args: argparse.Namespace) -> int:
             bar.set_postfix_str(f"best fitness {best:.5g} at zeta={x[0]:.4f} wn={x[1]:.4f}")
             bar.update(1)
     try:
-        result = tune_on_rig(spec, template, executor=executor, on_generation=progress,
+        result = tune_on_rig(spec, VirtualEpisodeRunner(template), executor=executor,
+                             on_generation=progress,
                              best_log=out.with_suffix(".mcap"))
     finally:
         release()

@@ -122,7 +122,7 @@ class ControllerNode(Node):
             "dtheta2": x[5], "force_n": force, "enabled": float(enabled)})
         self.command_sent(force)
 
-    # --- extension points for other control laws (rig.control.predictor) ---------------------------
+    # --- extension points for other control laws (rig.control.predictor) -------------
     def feedback_state(self, measured: tuple[float, ...]) -> tuple[float, ...]:
         """The state the command is computed from, given the measured one (default: as is).
 

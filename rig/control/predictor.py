@@ -1,7 +1,8 @@
 """A controller that knows its loop delay: it predicts the state the plant will be in when
 its command takes effect, and feeds that back (a Smith-predictor-like state predictor).
 
-Timing (the same as :mod:`rig.control.delay_margin`): the sensors sample at t_n = n Ts and command u[n]
+Timing (the same as :mod:`rig.control.delay_margin`):
+the sensors sample at t_n = n Ts and command u[n]
 reaches the drive D seconds later, held there until the next one arrives. With
 D = k Ts + r (0 <= r < Ts), over [t_n, t_n + D] the drive applies u[n-k-1] for the first r
 seconds, then u[n-k], ..., u[n-1] for a whole period each. The exact zero-order-hold solution

@@ -1,5 +1,6 @@
-"""How the predictor controller (:mod:`rig.control.predictor`) fares when the delay it assumes is not
-the loop's: exact discrete analysis, as :mod:`rig.control.delay_margin` does for the static controller.
+"""How the predictor controller (:mod:`rig.control.predictor`) fares when the delay it assumes
+is not the loop's: exact discrete analysis, as :mod:`rig.control.delay_margin` does for the
+static controller.
 
 The loop carries x[n] and the commands in flight. The plant sees the TRUE delay
 D = k Ts + r (x[n+1] = Phi x[n] + G_early u[n-k] + G_late u[n-k-1]); the controller predicts

@@ -137,7 +137,8 @@ class RealTimeRunner:
     ``remote`` names the other side (e.g. "the drive side") when it runs in another process:
     the run stops when no frame has come from it for ``silence_timeout_ns``, or none at all in
     ``startup_timeout_ns``. ``period_tag`` is the timer tag whose pacing is the control period
-    (reported by rig.realtime.pacing). ``tick`` steps whatever must follow the wall clock (the plant).
+    (reported by rig.realtime.pacing).
+    ``tick`` steps whatever must follow the wall clock (the plant).
     """
 
     def __init__(self, bus: can.BusABC, nodes: Sequence[Node], *, rig: RigConfig,

@@ -15,11 +15,10 @@ times (about 1.2 ms at 500 kbit/s), which the loop also really has.
 from __future__ import annotations
 
 import functools
-import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Executor
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,8 +27,10 @@ import numpy as np
 from rig.control.design import ZETA_WN_BOUNDS, place_gains
 from rig.control.linear_model import LinearModel
 from rig.errors import ConfigError
+from rig.plant_params import PlantParams
 from rig.rig_config import ControllerConfig
 from rig.tuning.bat import BatResult, bat_minimize
+from rig.tuning.episode_runner import EpisodeOutcome, EpisodeRunner
 from rig.tuning.executors import InlineExecutor
 
 FALL_PENALTY = 1000.0
@@ -68,63 +69,48 @@ class TuningResult:
                 "best_episode": self.best_episode}
 
 
-_local = threading.local()  # one loaded plant per worker thread/process
+def controller_for(params: PlantParams, max_force_n: float, zeta: float, wn: float
+                   ) -> ControllerConfig:
+    """The pole-placement controller (zeta, wn) for this plant, saturated at ``max_force_n``."""
+    return place_gains(LinearModel.upright(params), zeta, wn).controller(max_force_n)
 
 
-def _worker_plant(step_ns: int) -> Any:
-    from cosim.plant.fmu_plant import Plant
-
-    plant = getattr(_local, "plant", None)
-    if plant is None or plant.step_ns != step_ns:
-        plant = _local.plant = Plant(step_ns=step_ns)
-    return plant
+def runner_controller(runner: EpisodeRunner, zeta: float, wn: float) -> ControllerConfig:
+    return controller_for(runner.params, runner.max_force_n, zeta, wn)
 
 
-def controller_for(template: Any, zeta: float, wn: float) -> ControllerConfig:
-    gains = place_gains(LinearModel.upright(template.params), zeta, wn)
-    return gains.controller(template.controller.max_force_n)
-
-
-def episode_fitness(template: Any, x: tuple[float, float], log_dir: Path | None = None) -> float:
-    """Fitness of (zeta, wn) on the rig: run the template episode with those gains.
+def episode_fitness(runner: EpisodeRunner, added_delay_s: float, x: tuple[float, float],
+                    log_dir: Path | None = None) -> float:
+    """Fitness of (zeta, wn): one episode on ``runner`` with those gains and the delay.
 
     With ``log_dir``, every episode writes its own MCAP log there (named by its candidate).
     """
-    from cosim.virtual.episode import run_episode
-
     zeta, wn = float(x[0]), float(x[1])
     try:
-        controller = controller_for(template, zeta, wn)
+        controller = runner_controller(runner, zeta, wn)
     except ConfigError:
         return INVALID_PENALTY
-    cfg = replace(template, controller=controller)
     log = log_dir / f"zeta{zeta:.9f}-wn{wn:.9f}.mcap" if log_dir is not None else None
-    result = run_episode(cfg, plant=_worker_plant(cfg.rig.plant_step_ns), log_path=log,
-                         measure_delay=False)
-    return fitness_of(result, cfg.duration_s)
+    return fitness_of(runner.run(controller, added_delay_s, log_path=log), runner.duration_s)
 
 
-def fitness_of(result: Any, duration_s: float) -> float:
+def fitness_of(result: EpisodeOutcome, duration_s: float) -> float:
     if result.fell:
-        return FALL_PENALTY * (2.0 - result.fall_time_s / duration_s)
+        return FALL_PENALTY * (2.0 - (result.fall_time_s or 0.0) / duration_s)
     return float(result.ise)
 
 
-def tune_on_rig(spec: TuningSpec, template: Any, *, executor: Executor | None = None,
+def tune_on_rig(spec: TuningSpec, runner: EpisodeRunner, *, executor: Executor | None = None,
                 on_generation: Callable[[int, float, np.ndarray], None] | None = None,
                 best_log: Path | None = None, log_dir: Path | None = None) -> TuningResult:
-    """Run the bat algorithm with rig episodes as fitness; ``template`` is an EpisodeConfig
-    (its controller is replaced per candidate, its rig's command delay set to spec.delay_s).
+    """Run the bat algorithm with ``runner``'s episodes as fitness, ``spec.delay_s`` added on
+    the command path of each.
 
     ``best_log``: the MCAP log of the best candidate's final episode; ``log_dir``: a log of
     every fitness episode (what the tuning benchmark measures).
     """
-    from cosim.studies.rig_eval import with_added_delay
-    from cosim.virtual.episode import run_episode
-
-    template = with_added_delay(template, spec.delay_s)
     executor = executor or InlineExecutor()
-    fitness = functools.partial(episode_fitness, template, log_dir=log_dir)
+    fitness = functools.partial(episode_fitness, runner, spec.delay_s, log_dir=log_dir)
 
     def evaluate_batch(xs: list[np.ndarray]) -> list[float]:
         return list(executor.map(fitness, [tuple(float(v) for v in x) for x in xs]))
@@ -137,14 +123,13 @@ def tune_on_rig(spec: TuningSpec, template: Any, *, executor: Executor | None = 
     wall = time.perf_counter() - started
     zeta, wn = float(bat.best_x[0]), float(bat.best_x[1])
     try:
-        controller = controller_for(template, zeta, wn)
+        controller: ControllerConfig | None = runner_controller(runner, zeta, wn)
     except ConfigError:
         controller = None
     best: dict[str, Any] = {}
     found = False
     if controller is not None:
-        episode = run_episode(replace(template, controller=controller),
-                              plant=_worker_plant(template.rig.plant_step_ns), log_path=best_log)
+        episode = runner.run(controller, spec.delay_s, log_path=best_log, measure_delay=True)
         best = episode.as_dict()
         found = not episode.fell
     return TuningResult(found=found, zeta=zeta, wn=wn, fitness=float(bat.best_fitness),

@@ -160,12 +160,12 @@ Spawn = Callable[..., "subprocess.Popen[str]"]
 
 @pytest.fixture
 def spawn() -> Iterator[Spawn]:
-    """Starts ``python -m rig.cli.main ARGS`` in a session of its own; whatever still runs when the
+    """Starts ``python -m rig.cli ARGS`` in a session of its own; whatever still runs when the
     test ends (one that failed half-way) is killed with its whole process group."""
     started: list[subprocess.Popen[str]] = []
 
     def start(*argv: str) -> subprocess.Popen[str]:
-        proc = subprocess.Popen([sys.executable, "-m", "rig.cli.main", *argv], cwd=REPO,
+        proc = subprocess.Popen([sys.executable, "-m", "rig.cli", *argv], cwd=REPO,
                                 stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True, start_new_session=True)
         started.append(proc)

@@ -1,7 +1,8 @@
 """cosim.studies.paper_model: the paper's Pade delay model, printed and corrected, and its fitness.
 
 References: python-control's own Pade and interconnection for the corrected loop, a scipy ODE
-integration for the fitness, and rig.control.delay_margin's exact sampled analysis for the true delay.
+integration for the fitness, and
+rig.control.delay_margin's exact sampled analysis for the true delay.
 """
 
 from __future__ import annotations

@@ -3,7 +3,8 @@ long-delay rows on the rig, and the predictor controller on the bus.
 
 References: scipy's ODE solver for the predictor's state prediction (an independent
 integration of x' = A x + B u over the commands in flight), the frames in the episode log for
-what the controller really sent, and rig.control.delay_margin's exact analysis for the delay-free loop.
+what the controller really sent, and
+rig.control.delay_margin's exact analysis for the delay-free loop.
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ from scipy.integrate import solve_ivp
 
 from cosim.studies.delay_limits import bisect_delay
 from cosim.studies.paper_model import tune_paper
-from cosim.studies.report import PaperReport, ReportSettings, build_report
+from cosim.studies.paper_results import PaperReport, ReportSettings
+from cosim.studies.report import build_report
 from cosim.studies.table import DELAYS_S, Budget
 from cosim.virtual.episode import EpisodeConfig, run_episode
 from rig.canopen.protocol import CobId, Scaling, decode_rpdo1
@@ -115,9 +117,6 @@ def test_the_printed_pade_model_gives_the_same_tuning_for_every_delay() -> None:
 
 
 def test_cli_parses_the_paper_command() -> None:
-    from rig.cli.main import _load_commands
-
-    _load_commands()
     args = parse_args(["paper", "--quick", "--seeds", "2", "--out", "x", "--json"])
     assert (args.command, args.quick, args.seeds, args.out, args.json) == (
         "paper", True, 2, Path("x"), True)

@@ -1,4 +1,5 @@
-"""rig.canopen.protocol against its two other descriptions: canopen.dbc (via cantools) and drive.eds."""
+"""rig.canopen.protocol against its two other descriptions:
+canopen.dbc (via cantools) and drive.eds."""
 
 from __future__ import annotations
 

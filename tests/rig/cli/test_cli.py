@@ -11,7 +11,7 @@ import pytest
 
 from rig.cli.main import main, parse_args
 
-DIP_RIG = [sys.executable, "-m", "rig.cli.main"]
+DIP_RIG = [sys.executable, "-m", "rig.cli"]
 
 
 def run(*args: str) -> subprocess.CompletedProcess[str]:
@@ -65,7 +65,7 @@ def test_parsing_is_pure_and_help_is_cheap() -> None:
     assert (args.delay, args.zeta, args.wn) == (0.01, 0.4, 1.2)
     result = subprocess.run([*DIP_RIG, "--help"], capture_output=True, text=True, check=True)
     assert "simulate" in result.stdout and "tune" in result.stdout
-    probe = ("import sys, rig.cli.main; rig.cli.main._load_commands(); "
+    probe = ("import sys, rig.cli.main; "
              "print(sorted(m for m in ('fmpy', 'numpy', 'can', 'mcap') if m in sys.modules))")
     loaded = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
                             check=True).stdout.strip()

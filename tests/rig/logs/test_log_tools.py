@@ -131,7 +131,7 @@ def test_info_into_a_closed_pipe_stops_quietly(rig_run_log: tuple[EpisodeResult,
     read_end, write_end = os.pipe()
     os.close(read_end)  # before it writes: its first write meets a closed pipe
     try:
-        proc = subprocess.run([sys.executable, "-m", "rig.cli.main", "log", "info",
+        proc = subprocess.run([sys.executable, "-m", "rig.cli", "log", "info",
                                str(rig_run_log[1])], stdout=write_end, stderr=subprocess.PIPE,
                               timeout=60, check=False)
     finally:

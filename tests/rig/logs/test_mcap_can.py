@@ -16,9 +16,9 @@ import can
 import pytest
 from mcap.reader import make_reader
 
-from rig.logs import reader as mcap_read
 from rig.bus.frames import Frame, TimedFrame
 from rig.errors import ConfigError, LogFormatError, ProtocolError
+from rig.logs import reader as mcap_read
 from rig.logs.can_plugin import McapReader, McapWriter, ns_to_s, s_to_ns
 from rig.logs.export import export_frames, export_signals_csv
 from rig.logs.writer import RunLogWriter

@@ -20,9 +20,9 @@ from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from mcap.writer import Writer as McapLibWriter
 
-from rig.logs import reader as mcap_read
 from rig.bus.frames import Frame, TimedFrame
 from rig.errors import ConfigError, LogFormatError
+from rig.logs import reader as mcap_read
 from rig.logs.writer import TOPIC_FRAMES, TOPIC_STATE, McapFileWriter, RunLogWriter
 
 CHUNK = 16 * 1024

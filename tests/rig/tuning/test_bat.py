@@ -1,4 +1,5 @@
-"""rig.tuning.bat: Yang's bat algorithm, checked on known optima and against a bat-by-bat reference."""
+"""rig.tuning.bat: Yang's bat algorithm, checked on known optima and
+against a bat-by-bat reference."""
 
 from __future__ import annotations
 

@@ -8,28 +8,31 @@ from dataclasses import replace
 import pytest
 
 from cosim.virtual.episode import EpisodeConfig, run_episode
+from cosim.virtual.episode_runner import VirtualEpisodeRunner
 from rig.rig_config import ControllerConfig
 from rig.tuning.executors import make_executor
 from rig.tuning.tuner import FALL_PENALTY, TuningSpec, controller_for, tune_on_rig
 
 TEMPLATE = EpisodeConfig(controller=ControllerConfig(gains=(0.0,) * 6), duration_s=4.0)
+RUNNER = VirtualEpisodeRunner(TEMPLATE)
 SMALL = TuningSpec(delay_s=0.02, population=6, generations=3, seed=3)
 
 
 def test_tuned_controller_holds_three_degrees_with_twenty_ms_of_true_delay() -> None:
-    result = tune_on_rig(SMALL, TEMPLATE)
+    result = tune_on_rig(SMALL, RUNNER)
     assert result.found and result.fitness < 1.0
     assert result.evaluations == 6 * 4
     assert list(result.history) == sorted(result.history, reverse=True)  # never gets worse
     # the tuned gains on a full 10 s episode with the same true delay
     check = replace(TEMPLATE, duration_s=10.0, controller=controller_for(
-        TEMPLATE, result.zeta, result.wn), rig=TEMPLATE.rig.with_delay(command_s=0.02))
+        TEMPLATE.params, 100.0, result.zeta, result.wn),
+        rig=TEMPLATE.rig.with_delay(command_s=0.02))
     episode = run_episode(check)
     assert episode.stabilized, episode.as_dict()
 
 
 def test_a_delay_no_static_gain_survives_is_reported_as_not_found() -> None:
-    result = tune_on_rig(replace(SMALL, delay_s=0.2), TEMPLATE)
+    result = tune_on_rig(replace(SMALL, delay_s=0.2), RUNNER)
     assert not result.found
     assert result.fitness >= FALL_PENALTY
     assert result.best_episode["fell"]
@@ -47,7 +50,7 @@ def dask_address() -> Iterator[str]:
 def test_every_executor_gives_the_same_tuning(kind: str, request: pytest.FixtureRequest
                                               ) -> None:
     spec = replace(SMALL, population=4, generations=1)
-    template = replace(TEMPLATE, duration_s=1.5)
+    template = VirtualEpisodeRunner(replace(TEMPLATE, duration_s=1.5))
     reference = tune_on_rig(spec, template)
     # only the dask case needs (and starts) the local cluster
     address = f"dask://{request.getfixturevalue('dask_address')}" if kind == "dask" else kind
