@@ -390,6 +390,23 @@ class Scaling:
         """Object 0x6076 motor rated torque as the drive stores it, mN m."""
         return round(self.rated_torque_nm * 1000)
 
+    # One count of each bus value in SI units: the factors ``canopen.dbc`` carries.
+
+    @property
+    def angle_resolution_rad(self) -> float:
+        """Link angle of one encoder count, rad (angular speed of one count/s, rad/s)."""
+        return 1.0 / self._counts_per_rad
+
+    @property
+    def cart_resolution_m(self) -> float:
+        """Cart travel of one motor increment, m (cart velocity of one increment/s, m/s)."""
+        return 1.0 / self._inc_per_m
+
+    @property
+    def torque_resolution_nm(self) -> float:
+        """Motor torque of one per mille of rated torque 0x6076, N m."""
+        return self.rated_torque_nm / 1000.0
+
     @property
     def max_force_n(self) -> float:
         """Largest cart force the drive delivers (at ``max_torque_permille``), N."""
