@@ -26,8 +26,39 @@ def db() -> Any:
 
 
 def _signals(message: Any) -> list[Any]:
-    """A message's signals in payload order, the order of the codec's arguments."""
+    """A message's signals in payload order."""
     return sorted(message.signals, key=lambda s: s.start)
+
+
+def _index(signal: Any) -> int:
+    attr = signal.dbc.attributes.get("CANopenIndex")
+    return 0 if attr is None else int(attr.value)
+
+
+def _fields(message: Any) -> list[list[Any]]:
+    """A message's signals grouped as the codec's arguments, in payload order: the bit fields
+    of one CANopen object (controlword, statusword) make one argument, any other signal its
+    own."""
+    groups: list[list[Any]] = []
+    for s in _signals(message):
+        if groups and _index(s) and _index(groups[-1][0]) == _index(s):
+            groups[-1].append(s)
+        else:
+            groups.append([s])
+    return groups
+
+
+def _field_bits(group: list[Any]) -> tuple[int, int, bool]:
+    """(start, length, signed) of one codec argument."""
+    return group[0].start, sum(s.length for s in group), len(group) == 1 and group[0].is_signed
+
+
+def _split(group: list[Any], value: int) -> dict[str, int]:
+    """One codec argument as the raw values of its DBC signals."""
+    if len(group) == 1:
+        return {group[0].name: value}
+    base = group[0].start
+    return {s.name: value >> (s.start - base) & ((1 << s.length) - 1) for s in group}
 
 
 # ---- identifiers ------------------------------------------------------------------------------
@@ -60,13 +91,24 @@ def test_dbc_senders_match_node_ids(db: Any) -> None:
         assert m.senders == [sender], m.name
 
 
-def test_dbc_is_plain_little_endian_raw(db: Any) -> None:
+def test_dbc_is_plain_little_endian_and_commented(db: Any) -> None:
     for m in db.messages:
         assert not m.is_extended_frame and m.comment, m.name
         for s in m.signals:
             assert s.byte_order == "little_endian", (m.name, s.name)
-            assert (s.scale, s.offset) == (1, 0), (m.name, s.name)  # scaling lives in Scaling
+            assert s.offset == 0 and not s.is_float, (m.name, s.name)  # factors: test_dbc.py
             assert s.comment, (m.name, s.name)
+
+
+def test_bit_fields_tile_their_word(db: Any) -> None:
+    """Controlword and statusword are split into bit fields (cantools refuses overlapping
+    signals): together they cover the 16 bits of the object, each once, unscaled."""
+    words = {"DRIVE_RPDO1": 0x6040, "DRIVE_TPDO1": 0x6041}
+    for name, index in words.items():
+        group = next(g for g in _fields(db.get_message_by_name(name)) if _index(g[0]) == index)
+        bits = [b for s in group for b in range(s.start, s.start + s.length)]
+        assert bits == list(range(16)), name
+        assert all((s.scale, s.is_signed) == (1, False) for s in group), name
 
 
 def test_sync_has_dlc_zero(db: Any) -> None:
@@ -119,9 +161,17 @@ def test_every_dbc_message_has_a_codec(db: Any) -> None:
     assert {m.name for m in db.messages} == set(CODECS)
 
 
+def _raw_range(group: list[Any]) -> tuple[int, int]:
+    _start, length, signed = _field_bits(group)
+    s = group[0]
+    if len(group) == 1 and s.minimum is not None and s.scale == 1:
+        return int(s.minimum), int(s.maximum)  # a narrower range, e.g. NMT node id 0..127
+    return (-(2 ** (length - 1)), 2 ** (length - 1) - 1) if signed else (0, 2**length - 1)
+
+
 def _cases(message: Any, seed: int) -> list[tuple[int, ...]]:
-    """The extremes of every signal's DBC range, then seeded random values across it."""
-    ranges = [(int(s.minimum), int(s.maximum)) for s in _signals(message)]
+    """The extremes of every argument's raw range, then seeded random values across it."""
+    ranges = [_raw_range(g) for g in _fields(message)]
     cases = [tuple(lo for lo, _ in ranges), tuple(hi for _, hi in ranges)]
     cases += [tuple(lo if i % 2 else hi for i, (lo, hi) in enumerate(ranges))]
     cases += [tuple(hi if i % 2 else lo for i, (lo, hi) in enumerate(ranges))]
@@ -135,9 +185,10 @@ def _cases(message: Any, seed: int) -> list[tuple[int, ...]]:
 def test_struct_codec_agrees_with_cantools(db: Any, name: str) -> None:
     message = db.get_message_by_name(name)
     codec = CODECS[name]
-    names = [s.name for s in _signals(message)]
+    groups = _fields(message)
     for values in _cases(message, seed=message.frame_id):
-        signals = dict(zip(names, values, strict=True))
+        signals = {k: v for g, value in zip(groups, values, strict=True)
+                   for k, v in _split(g, value).items()}
         ours = codec.encode(*codec.to_args(values))
         theirs = message.encode(signals, scaling=False, strict=True)
         assert ours == theirs, (name, values)
@@ -265,14 +316,16 @@ def _leaf(eds: configparser.ConfigParser, index: int, sub: int) -> Any:
 
 
 def _dbc_mapping(db: Any, message: Any) -> list[tuple[int, int, int]]:
+    """(index, sub-index, bits) of each mapped object, a split word counted once."""
     defaults = db.dbc.attribute_definitions
     mapping = []
-    for s in _signals(message):
-        attrs = s.dbc.attributes
+    for group in _fields(message):
+        attrs = group[0].dbc.attributes
         index = attrs["CANopenIndex"].value
         sub = attrs["CANopenSubIndex"].value if "CANopenSubIndex" in attrs else None
-        mapping.append((index, defaults["CANopenSubIndex"].default_value if sub is None else sub))
-    return [(i, sub, s.length) for (i, sub), s in zip(mapping, _signals(message), strict=True)]
+        sub = defaults["CANopenSubIndex"].default_value if sub is None else sub
+        mapping.append((index, sub, _field_bits(group)[1]))
+    return mapping
 
 
 DRIVE_PDOS = [("DRIVE_RPDO1", 0x1400, 0x1600), ("DRIVE_TPDO1", 0x1800, 0x1A00)]
@@ -291,9 +344,9 @@ def test_eds_pdo_mapping_agrees_with_dbc(
     assert eds_mapping == _dbc_mapping(db, message)
     assert sum(bits for *_, bits in eds_mapping) == 8 * message.length
     receive = comm < 0x1800
-    for (index, sub, _bits), signal in zip(eds_mapping, _signals(message), strict=True):
+    for (index, sub, _bits), group in zip(eds_mapping, _fields(message), strict=True):
         obj = _leaf(eds, index, sub)
-        assert EDS_TYPES[int(obj["DataType"], 0)] == (signal.length, signal.is_signed), index
+        assert EDS_TYPES[int(obj["DataType"], 0)] == _field_bits(group)[1:], index
         assert obj["PDOMapping"] == "1", hex(index)
         access = obj["AccessType"].lower()
         assert access in (("rw", "rww", "wo") if receive else ("ro", "rw", "rwr")), hex(index)
