@@ -321,7 +321,7 @@ def test_cantools_decode_command_shows_si_and_names() -> None:
         [sys.executable, "-m", "cantools", "decode", "--single-line", str(p.DBC_PATH)],
         input="\n".join(lines) + "\n", capture_output=True, text=True, timeout=60, check=True,
     ).stdout
-    values = {}
+    values: dict[str, str] = {}
     for line in out.splitlines():
         for part in line.split("(", 1)[1].rstrip(")").split(", "):
             key, value = part.split(": ", 1)
