@@ -91,7 +91,8 @@ def _register(sub: Any) -> None:
     q.add_argument("out", type=Path, metavar="OUT.{log,asc,blf,csv}")
     q.add_argument("--logged-signals", action="store_true",
                    help=".csv: the signal topics the nodes logged instead of the DBC decoding")
-    q.add_argument("--dbc", type=Path, help=".csv: another DBC than rig/canopen.dbc")
+    q.add_argument("--dbc", type=Path,
+                   help=".csv: another DBC than the rig's for the log's scaling")
     q = logs.add_parser("recover", help="a complete, indexed log from a truncated one")
     q.add_argument("broken", type=Path, metavar="BROKEN.mcap")
     q.add_argument("fixed", type=Path, metavar="FIXED.mcap")
@@ -273,9 +274,9 @@ def _export(args: argparse.Namespace) -> int:
             print(f"{args.out}: {rows} rows of logged signals")
         else:
             from rig.dbc_export import export_dbc_csv
-            from rig.protocol import DBC_PATH
-            rows = export_dbc_csv(log, args.out, args.dbc or DBC_PATH)
-            print(f"{args.out}: {rows} frames decoded with {args.dbc or DBC_PATH}")
+            rows = export_dbc_csv(log, args.out, args.dbc)
+            used = args.dbc or "the rig's DBC for the log's scaling"
+            print(f"{args.out}: {rows} frames decoded with {used}")
         return 0
     if args.logged_signals or args.dbc:
         raise ConfigError("--logged-signals and --dbc are for a .csv export")

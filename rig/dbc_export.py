@@ -1,9 +1,14 @@
-"""Export a log's frames decoded with a DBC (the rig's ``canopen.dbc`` by default) to CSV.
+"""Export a log's frames decoded with a DBC to CSV.
 
 One row per frame: ``rx_ns``, ``tx_ns`` (ns), ``sender``, ``id`` (hex), ``message`` (the
 DBC's name, empty for an ID it lacks), ``data`` (hex), then one column ``MESSAGE.Signal`` per
-signal of the DBC, in the DBC's order: raw values times the DBC's scale (choices as numbers),
-empty where the frame is another message or does not decode (wrong length).
+signal of the DBC, in the DBC's order: raw values times the DBC's scale, i.e. SI units with
+the rig's DBC (rad, rad/s, m, m/s, N m; choices and bit fields as numbers), empty where the
+frame is another message or does not decode (wrong length).
+
+By default the DBC is the rig's, generated (``rig.dbc_gen``) for the scaling and timing the
+log's own configuration names, so a run with another encoder resolution or pulley still
+decodes to the right SI values; a log without one (python-can's) gets ``canopen.dbc``.
 """
 
 from __future__ import annotations
@@ -13,22 +18,38 @@ import os
 from pathlib import Path
 
 from rig.errors import ConfigError
-from rig.mcap_read import read_frames
+from rig.mcap_read import read_frames, read_metadata
 from rig.protocol import DBC_PATH
 
 PathLike = str | os.PathLike[str]
 
 
-def export_dbc_csv(log: PathLike, csv_path: PathLike, dbc: PathLike = DBC_PATH) -> int:
-    """Write the decoded frames of ``log`` to ``csv_path``; returns the number of rows."""
+def log_dbc(log: PathLike) -> str | None:
+    """The rig's DBC text for the rig configuration ``log`` names, None when it names none
+    (:class:`~rig.errors.LogFormatError` when the configuration does not rebuild)."""
+    from rig.dbc_gen import render_dbc
+    from rig.log_config import rig_config_from_json
+
+    rig = read_metadata(log).get("config", {}).get("rig")
+    return None if rig is None else render_dbc(rig_config_from_json(rig))
+
+
+def export_dbc_csv(log: PathLike, csv_path: PathLike, dbc: PathLike | None = None) -> int:
+    """Write the frames of ``log``, decoded with ``dbc`` (default: :func:`log_dbc`, else
+    ``canopen.dbc``), to ``csv_path``; returns the number of rows."""
     import cantools
 
+    text = log_dbc(log) if dbc is None else None
+    path = os.fspath(DBC_PATH if dbc is None else dbc)
     try:
-        db = cantools.database.load_file(os.fspath(dbc))
+        if text is not None:
+            db = cantools.database.load_string(text, database_format="dbc")
+        else:
+            db = cantools.database.load_file(path)
     except (OSError, cantools.database.UnsupportedDatabaseFormatError) as exc:
-        raise ConfigError(f"cannot load the DBC {os.fspath(dbc)}: {exc}") from exc
+        raise ConfigError(f"cannot load the DBC {path}: {exc}") from exc
     if not isinstance(db, cantools.database.can.Database):
-        raise ConfigError(f"{os.fspath(dbc)} is a diagnostics database, not a CAN one")
+        raise ConfigError(f"{path} is a diagnostics database, not a CAN one")
     columns: list[str] = []
     messages = {}
     for message in db.messages:

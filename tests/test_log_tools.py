@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import subprocess
 import sys
@@ -15,10 +16,21 @@ import pytest
 
 from cosim.episode import EpisodeResult
 from rig.cli import main
-from rig.frames import TimedFrame
+from rig.dbc_gen import main as dbc_main
+from rig.dbc_gen import render_dbc
+from rig.frames import Frame, TimedFrame
 from rig.mcap_can import s_to_ns
+from rig.mcap_log import RunLogWriter
 from rig.mcap_read import read_frames, read_metadata, topics
-from rig.protocol import decode_encoder_tpdo1, decode_rpdo1
+from rig.protocol import (
+    DBC_PATH,
+    Scaling,
+    decode_drive_tpdo1,
+    decode_encoder_tpdo1,
+    decode_rpdo1,
+    encode_encoder_tpdo1,
+)
+from rig.rig_config import RigConfig
 
 
 @pytest.fixture(scope="module")
@@ -75,18 +87,63 @@ def test_csv_export_decodes_with_the_dbc(rig_run_log: tuple[EpisodeResult, Path]
     with open(out, newline="") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == len(frames)
+    # SI values (the log's scaling is the default one): 16384 counts per turn, 1 N m rated.
+    rad = 2 * math.pi / 16384
+    seen = set()
     for row, tf in zip(rows, frames, strict=True):
         assert int(row["rx_ns"]) == tf.rx_ns and row["sender"] == tf.sender
         if tf.frame.can_id == 0x201:
             assert row["message"] == "DRIVE_RPDO1"
             cw, torque = decode_rpdo1(tf.frame.data)
-            assert (int(row["DRIVE_RPDO1.Controlword"]), int(row["DRIVE_RPDO1.TargetTorque"])) \
-                == (cw, torque)
+            assert int(row["DRIVE_RPDO1.Command"]) == cw & 0xF
+            assert int(row["DRIVE_RPDO1.FaultReset"]) == cw >> 7 & 1
+            assert float(row["DRIVE_RPDO1.TargetTorque"]) == pytest.approx(torque / 1000)
+        elif tf.frame.can_id == 0x181:
+            statusword, _ = decode_drive_tpdo1(tf.frame.data)
+            assert int(row["DRIVE_TPDO1.OperationEnabled"]) == statusword >> 2 & 1
+            seen.add(statusword)
         elif tf.frame.can_id == 0x182:
             pos, speed = decode_encoder_tpdo1(tf.frame.data)
-            assert int(row["ENC_LOWER_TPDO1.PositionValue"]) == pos
-            assert int(row["ENC_LOWER_TPDO1.SpeedValue"]) == speed
+            assert float(row["ENC_LOWER_TPDO1.PositionValue"]) == pytest.approx(pos * rad)
+            assert float(row["ENC_LOWER_TPDO1.SpeedValue"]) == pytest.approx(speed * rad)
             assert row["DRIVE_RPDO1.TargetTorque"] == ""
+    assert 0x1237 in seen  # the run reached operation enabled
+
+
+def _odd_log(path: Path, config: bool = True) -> Path:
+    """A short log of one encoder frame (1000 counts) from a rig with 4000 counts per turn."""
+    rig = RigConfig(scaling=Scaling(angle_counts_per_rev=4000))
+    with RunLogWriter(path) as log:
+        if config:
+            log.metadata("config", {"rig": rig.as_json()})
+        log.frame(Frame(0x182, encode_encoder_tpdo1(1000, -2000)), 5, 6, "encoder_lower")
+        log.close()
+    return path
+
+
+@pytest.mark.parametrize(("config", "dbc", "turns"), [
+    (True, False, 0.25),  # the log's own scaling
+    (False, False, 1000 / 16384),  # a log without configuration: canopen.dbc
+    (True, True, 1000 / 16384),  # --dbc wins
+])
+def test_csv_export_decodes_with_the_logs_scaling(tmp_path: Path, config: bool, dbc: bool,
+                                                  turns: float) -> None:
+    log = _odd_log(tmp_path / "odd.mcap", config)
+    out = tmp_path / "odd.csv"
+    extra = ["--dbc", str(DBC_PATH)] if dbc else []
+    assert main(["log", "export", str(log), str(out), *extra]) == 0
+    with open(out, newline="") as f:
+        (row,) = list(csv.DictReader(f))
+    assert float(row["ENC_LOWER_TPDO1.PositionValue"]) == pytest.approx(2 * math.pi * turns)
+    assert float(row["ENC_LOWER_TPDO1.SpeedValue"]) == pytest.approx(-4 * math.pi * turns)
+
+
+def test_dbc_generator_takes_a_logs_configuration(tmp_path: Path) -> None:
+    log = _odd_log(tmp_path / "odd.mcap")
+    out = tmp_path / "odd.dbc"
+    assert dbc_main(["--log", str(log), str(out)]) == 0
+    assert out.read_text() == render_dbc(RigConfig(scaling=Scaling(angle_counts_per_rev=4000)))
+    assert dbc_main(["--log", str(tmp_path / "absent.mcap"), str(out)]) == 2
 
 
 def test_csv_export_of_the_logged_signals(rig_run_log: tuple[EpisodeResult, Path],
