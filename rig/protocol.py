@@ -1,7 +1,8 @@
 """The rig's CANopen protocol in Python: identifiers, hot-path codecs and raw <-> SI scaling.
 
-This module and ``canopen.dbc`` (for CAN tools) / ``drive.eds`` (for CANopen tools) describe the
-same frames; ``tests/test_protocol.py`` fails when they drift apart. The codecs are precompiled
+This module and ``canopen.dbc`` (for CAN tools, generated from it and ``Scaling`` by
+``rig.dbc_gen``, SI units) / ``drive.eds`` (for CANopen tools) describe the same frames;
+``tests/test_protocol.py`` and ``tests/test_dbc.py`` fail when they drift apart. The codecs are precompiled
 ``struct.Struct`` objects: measured here, one costs about 0.13 us against cantools' 5 us to
 encode (strict) and 2 us to decode, and the virtual-time loop handles several frames per
 control period.
