@@ -1,7 +1,9 @@
 """The rig's CANopen protocol in Python: identifiers, hot-path codecs and raw <-> SI scaling.
 
-This module and ``canopen.dbc`` (for CAN tools) / ``drive.eds`` (for CANopen tools) describe the
-same frames; ``tests/test_protocol.py`` fails when they drift apart. The codecs are precompiled
+This module and ``canopen.dbc`` (for CAN tools, generated from it and ``Scaling`` by
+``rig.canopen.dbc_gen``, SI units) / ``drive.eds`` (for CANopen tools) describe the same frames;
+``tests/rig/canopen/test_protocol.py`` and ``test_dbc.py`` fail when they drift apart. The
+codecs are precompiled
 ``struct.Struct`` objects: measured here, one costs about 0.13 us against cantools' 5 us to
 encode (strict) and 2 us to decode, and the virtual-time loop handles several frames per
 control period.
@@ -389,6 +391,23 @@ class Scaling:
     def rated_torque_mnm(self) -> int:
         """Object 0x6076 motor rated torque as the drive stores it, mN m."""
         return round(self.rated_torque_nm * 1000)
+
+    # One count of each bus value in SI units: the factors ``canopen.dbc`` carries.
+
+    @property
+    def angle_resolution_rad(self) -> float:
+        """Link angle of one encoder count, rad (angular speed of one count/s, rad/s)."""
+        return 1.0 / self._counts_per_rad
+
+    @property
+    def cart_resolution_m(self) -> float:
+        """Cart travel of one motor increment, m (cart velocity of one increment/s, m/s)."""
+        return 1.0 / self._inc_per_m
+
+    @property
+    def torque_resolution_nm(self) -> float:
+        """Motor torque of one per mille of rated torque 0x6076, N m."""
+        return self.rated_torque_nm / 1000.0
 
     @property
     def max_force_n(self) -> float:
