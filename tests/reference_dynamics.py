@@ -1,7 +1,7 @@
 """Independent reference for the plant: equations derived here from the Lagrangian by sympy.
 
 Nothing is shared with the FMU's C code: kinetic and potential energy are written from the
-geometry (PHYSICS.md's coordinates), Lagrange's equations are formed symbolically, friction
+geometry (docs/PHYSICS.md's coordinates), Lagrange's equations are formed symbolically, friction
 enters through a Rayleigh dissipation function, and scipy's ``solve_ivp`` integrates the
 result. Dynamics follow python-control's ``f(t, x, u, params)`` convention.
 """

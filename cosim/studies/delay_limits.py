@@ -28,6 +28,7 @@ from cosim.virtual.episode import EpisodeConfig, run_episode
 from cosim.virtual.episode_runner import VirtualEpisodeRunner, with_added_delay
 from rig.control.predictor import PredictorControllerNode
 from rig.control.predictor_margin import mismatch_tolerance
+from rig.numeric import bisect_edge
 from rig.rig_config import ControllerConfig
 
 Start = Literal["tilt", "cart-offset"]
@@ -64,10 +65,7 @@ def bisect_delay(holds: Callable[[float], bool], top_s: float, resolution_s: flo
         return Bisection(None, 0.0, count)
     if check(top_s):
         return Bisection(top_s, None, count)
-    lo, hi = 0.0, top_s
-    while hi - lo > resolution_s:
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if check(mid) else (lo, mid)
+    lo, hi = bisect_edge(check, 0.0, top_s, resolution_s)
     return Bisection(lo, hi, count)
 
 

@@ -1,4 +1,4 @@
-/* Equations of motion of the double inverted pendulum on a cart (Lagrange, PHYSICS.md):
+/* Equations of motion of the double inverted pendulum on a cart (Lagrange, docs/PHYSICS.md):
  *   M(q) q'' = rhs(q, q', F),  q = [x, theta1, theta2],  theta2 absolute.
  * The cart has an end stop at +-track_limit: arriving there is a plastic impact (the cart's
  * velocity is removed by an impulse, which also changes the link rates through the coupling),

@@ -1,4 +1,4 @@
-/* The plant's physics: double inverted pendulum on a cart (see PHYSICS.md for the equations).
+/* The plant's physics: double inverted pendulum on a cart (see docs/PHYSICS.md for the equations).
  * No FMI types here, so the same code serves FMI 2 and FMI 3. */
 #ifndef DIP_MODEL_H
 #define DIP_MODEL_H

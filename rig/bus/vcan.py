@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from rig.errors import BusError, ConfigError
+from rig.numeric import nearest_rank
 
 RPDO1_ID = 0x201
 """The drive's RPDO1 (node id 1): the controller's command, the default command path."""
@@ -75,12 +76,12 @@ class ProbeResult:
     @property
     def median_s(self) -> float:
         """Median latency in seconds."""
-        return _quantile(self.latencies_s, 0.5)
+        return nearest_rank(self.latencies_s, 0.5)
 
     @property
     def p99_s(self) -> float:
         """99th-percentile latency in seconds (nearest rank)."""
-        return _quantile(self.latencies_s, 0.99)
+        return nearest_rank(self.latencies_s, 0.99)
 
     @property
     def min_s(self) -> float:
@@ -457,9 +458,3 @@ def _check_probes(status: VcanStatus, tolerance_s: float) -> None:
             f"vcan_down('{status.channel}') removes it.\n{status.qdisc}"
         )
 
-
-def _quantile(values: Sequence[float], q: float) -> float:
-    """Nearest-rank quantile, ``q`` in [0, 1]."""
-    ordered = sorted(values)
-    rank = max(1, math.ceil(q * len(ordered)))
-    return ordered[rank - 1]

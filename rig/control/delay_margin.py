@@ -18,6 +18,7 @@ from scipy.linalg import expm
 
 from rig.control.linear_model import LinearModel
 from rig.errors import ConfigError
+from rig.numeric import bisect_edge
 
 Matrix = NDArray[np.float64]
 
@@ -105,9 +106,6 @@ def delay_margin(model: LinearModel, K: Matrix, period_s: float, *, max_delay_s:
     while lo + step <= max_delay_s:
         hi = lo + step
         if not stable(hi):
-            while hi - lo > resolution_s:
-                mid = 0.5 * (lo + hi)
-                lo, hi = (mid, hi) if stable(mid) else (lo, mid)
-            return hi
+            return bisect_edge(stable, lo, hi, resolution_s)[1]
         lo = hi
     return max_delay_s

@@ -92,7 +92,7 @@ PAPER_WRONG_ENTRIES = ("A43", "A54", "A62", "A64", "B51", "B61")
 def paper_printed_entries(p: PlantParams) -> dict[str, float]:
     """A4x..A6x and B41..B61 exactly as the paper prints them, with the exact p1..p5.
 
-    Six of them disagree with the linearization (see PAPER_WRONG_ENTRIES and PHYSICS.md).
+    Six of them disagree with the linearization (see PAPER_WRONG_ENTRIES and docs/PHYSICS.md).
     """
     t = MassTerms.of(p)
     M, p1, p2, p3, p4, p5, den, g, f = t.M, t.p1, t.p2, t.p3, t.p4, t.p5, t.den, p.g, p.f

@@ -14,7 +14,7 @@ of x' = A x + B u over that interval is
 
 and the command is u[n] = -K x(t_n + D). With the model and D exact this places the
 delay-free sampled loop's poles; the prediction, though, runs the unstable plant open loop
-over D, so an error in D (or in the model) grows like e^{10.4 D} (PHYSICS.md).
+over D, so an error in D (or in the model) grows like e^{10.4 D} (docs/PHYSICS.md).
 """
 
 from __future__ import annotations

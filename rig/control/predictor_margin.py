@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 from rig.control.delay_margin import loop_matrix
 from rig.control.linear_model import LinearModel
 from rig.control.predictor import prediction
+from rig.numeric import bisect_edge
 
 Matrix = NDArray[np.float64]
 
@@ -48,11 +49,7 @@ def mismatch_tolerance(model: LinearModel, K: Matrix, period_s: float, true_dela
     def edge(sign: float) -> float:
         if stable(sign * widest):
             return widest
-        lo, hi = 0.0, widest
-        while hi - lo > resolution:
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if stable(sign * mid) else (lo, mid)
-        return lo
+        return bisect_edge(lambda rel: stable(sign * rel), 0.0, widest, resolution)[0]
 
     if not stable(0.0):
         return 0.0, 0.0

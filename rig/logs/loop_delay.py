@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass
 
 from rig.bus.frames import TimedFrame
 from rig.canopen.protocol import CobId
+from rig.numeric import nearest_rank
 from rig.rig_config import FEEDBACK_IDS
 
 _SYNC, _RPDO1 = int(CobId.SYNC), int(CobId.DRIVE_RPDO1)
@@ -34,8 +35,8 @@ class LatencyStats:
         if not samples_ns:
             return cls(0, float("nan"), float("nan"), float("nan"), float("nan"))
         s = sorted(samples_ns)
-        p99 = s[min(len(s) - 1, int(0.99 * (len(s) - 1) + 0.5))]
-        return cls(len(s), statistics.median(s) * 1e-9, s[0] * 1e-9, s[-1] * 1e-9, p99 * 1e-9)
+        return cls(len(s), statistics.median(s) * 1e-9, s[0] * 1e-9, s[-1] * 1e-9,
+                   nearest_rank(s, 0.99) * 1e-9)
 
     def as_dict(self) -> dict[str, float]:
         return asdict(self)

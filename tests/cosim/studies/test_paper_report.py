@@ -165,7 +165,7 @@ def test_exact_prediction_gives_the_delay_free_loop(model: LinearModel) -> None:
         assert predictor_spectral_radius(model, K, PERIOD_S, delay, delay) == \
             pytest.approx(free, abs=1e-9)
     under, over = mismatch_tolerance(model, K, PERIOD_S, 0.20119, resolution=1e-3)
-    assert 0.002 < under < 0.03 and 0.002 < over < 0.03  # PHYSICS.md: a few per cent breaks it
+    assert 0.002 < under < 0.03 and 0.002 < over < 0.03  # docs/PHYSICS.md: a few per cent breaks it
 
 
 def _offset_start(lqr: ControllerConfig, added_s: float) -> EpisodeConfig:
