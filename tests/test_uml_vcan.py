@@ -46,6 +46,7 @@ def outcome_counts(output: str) -> dict[str, int]:
 
 
 @pytest.mark.slow
+@pytest.mark.realtime
 def test_vcan_suite_passes_on_real_socketcan() -> None:
     rc, output = inner_pytest()
     counts = outcome_counts(output)

@@ -32,7 +32,7 @@ from rig.logs.run_config import read_logged_config
 from rig.replay.check import check_controller
 from rig.rig_config import RigConfig
 
-pytestmark = pytest.mark.vcan
+pytestmark = [pytest.mark.vcan, pytest.mark.realtime]
 
 DELAY_S = 0.010
 COMMAND_ID = 0x201

@@ -12,7 +12,7 @@ from rig.bus.vcan import vcan_up
 from rig.logs.writer import RunLogWriter
 from rig.replay.player import ReplayOptions, replay
 
-pytestmark = pytest.mark.vcan
+pytestmark = [pytest.mark.vcan, pytest.mark.realtime]
 
 N_CYCLES = 100  # 0.5 s of the rig's 5 ms cycle: SYNC, four TPDOs, RPDO1
 CYCLE = ((0x080, b"", 0), (0x181, bytes(6), 230_000), (0x182, bytes(8), 500_000),

@@ -11,7 +11,7 @@ import pytest
 
 from rig.bus.vcan import TPDO1_ID, VcanStatus, vcan_down, vcan_up
 
-pytestmark = pytest.mark.vcan
+pytestmark = [pytest.mark.vcan, pytest.mark.realtime]
 
 DELAY_S = 0.010
 TOLERANCE_S = 0.001

@@ -121,7 +121,7 @@ def test_small_delay_pade_and_true_delay_agree_stable(model: LinearModel) -> Non
     K = place_gains(model, *TABLE_II[0.02]).K
     assert pade_closed_loop(model, K, 0.02, "corrected").plant_stable()
     margin = delay_margin(model, K, PERIOD_S, max_delay_s=0.1)
-    assert 0.02 < margin < 0.05
+    assert margin == pytest.approx(0.0320, abs=2e-4)  # 32.0 ms: the analysis's figure
 
 
 @pytest.mark.parametrize("delay", [0.2, 2.0])

@@ -32,8 +32,16 @@ PERIOD_S = 0.005
 BITRATE = 500_000
 
 
+# Worst-case bits on the wire of a classic CAN data frame with an 11-bit ID, 3-bit
+# interframe space included, by data length: the closed form of Davis, Burns, Bril and Lukkien
+# (2007), 8n + 47 + floor((34 + 8n - 1) / 4), written out here as numbers, independently of
+# rig.bus.wire_timing; 29-bit IDs: 8n + 67 + floor((54 + 8n - 1) / 4).
+WORST_CASE_BITS = {0: 55, 1: 65, 2: 75, 3: 85, 4: 95, 5: 105, 6: 115, 7: 125, 8: 135}
+WORST_CASE_BITS_EXTENDED = {0: 80, 4: 120, 8: 160}
+
+
 def wire_s(dlc: int) -> float:
-    return transmission_ns(dlc, BITRATE) * 1e-9
+    return WORST_CASE_BITS[dlc] / BITRATE
 
 
 # No added latency: SYNC (0 bytes) reaches the sensors, the four TPDOs (6, 8, 8, 6 bytes) go
@@ -56,9 +64,10 @@ def lqr_run(rig_plant: Plant, tmp_path_factory: pytest.TempPathFactory
 
 
 def test_worst_case_frame_lengths_are_the_textbook_values() -> None:
-    assert frame_bits(8) == 135 and frame_bits(0) == 55  # standard IDs, with stuffing and IFS
-    assert frame_bits(8, extended=True) == 160
+    assert {n: frame_bits(n) for n in range(9)} == WORST_CASE_BITS
+    assert {n: frame_bits(n, extended=True) for n in (0, 4, 8)} == WORST_CASE_BITS_EXTENDED
     assert transmission_ns(8, 1_000_000) == 135_000
+    assert transmission_ns(1, 500_000) == 130_000
 
 
 def test_lqr_holds_three_degrees_upright_over_ten_seconds(lqr_run) -> None:
@@ -93,7 +102,7 @@ def test_trajectory_agrees_with_the_independent_loop_reference(lqr_run) -> None:
 @pytest.mark.parametrize("side", ["under", "over"])
 def test_the_delay_is_real_at_the_predicted_margin(rig_plant: Plant, side: str) -> None:
     margin = delay_margin(MODEL, LQR.K, PERIOD_S)  # total loop delay the analysis allows
-    assert 0.02 < margin < 0.05
+    assert margin == pytest.approx(0.0310, abs=2e-4)  # 31.0 ms, the analysis's figure
     total = margin - 0.002 if side == "under" else margin + 0.002
     cfg = EpisodeConfig(controller=CONTROLLER,
                         rig=RigConfig().with_delay(command_s=total - BASE_LOOP_S))

@@ -63,6 +63,7 @@ def virtual_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Any, RunnerRe
 
 
 # --- a real-time episode in one process, on the virtual bus -------------------------------
+@pytest.mark.realtime
 def test_a_short_real_time_run_holds_the_pendulum(virtual_run: tuple[Any, RunnerResult, Path]
                                                   ) -> None:
     result, runner, _ = virtual_run
@@ -74,6 +75,7 @@ def test_a_short_real_time_run_holds_the_pendulum(virtual_run: tuple[Any, Runner
     assert runner.unconfirmed == 0 and runner.logged == runner.sent
 
 
+@pytest.mark.realtime
 def test_the_delay_stage_makes_the_configured_delay(virtual_run: tuple[Any, RunnerResult, Path]
                                                     ) -> None:
     _, _, log = virtual_run
@@ -85,6 +87,7 @@ def test_the_delay_stage_makes_the_configured_delay(virtual_run: tuple[Any, Runn
     assert config["delay_made_by"] == "software delay stage" and config["side"] == "both"
 
 
+@pytest.mark.realtime
 def test_pacing_is_in_the_result_and_the_log(virtual_run: tuple[Any, RunnerResult, Path]
                                             ) -> None:
     _, runner, log = virtual_run
@@ -99,6 +102,7 @@ def test_pacing_is_in_the_result_and_the_log(virtual_run: tuple[Any, RunnerResul
     assert '"period_jitter"' in summary["realtime"] and summary["real_time_factor"]
 
 
+@pytest.mark.realtime
 def test_real_time_agrees_with_virtual_time(virtual_run: tuple[Any, RunnerResult, Path],
                                             tmp_path: Path) -> None:
     _, _, log = virtual_run
@@ -107,6 +111,7 @@ def test_real_time_agrees_with_virtual_time(virtual_run: tuple[Any, RunnerResult
     assert worst < THETA1_AGREEMENT_DEG, f"max |dtheta1| {worst:.4f} deg"
 
 
+@pytest.mark.realtime
 def test_the_log_names_the_bus_the_frames_were_on(virtual_run: tuple[Any, RunnerResult, Path]
                                                   ) -> None:
     _, _, log = virtual_run
@@ -115,6 +120,7 @@ def test_the_log_names_the_bus_the_frames_were_on(virtual_run: tuple[Any, Runner
         assert {msg.channel for msg in reader} == {channel}
 
 
+@pytest.mark.realtime
 def test_the_real_time_log_re_simulates_bit_for_bit(virtual_run: tuple[Any, RunnerResult, Path]
                                                     ) -> None:
     """Nodes handle each frame as of its rx time, the plant steps as in virtual time: the
@@ -155,6 +161,7 @@ def _runner(bus: can.BusABC, nodes: list[Node], **kwargs: Any) -> RealTimeRunner
     return RealTimeRunner(bus, nodes, rig=RigConfig(), clock=RunClock(), **kwargs)
 
 
+@pytest.mark.realtime
 def test_frames_reach_the_other_local_nodes_and_are_logged_once(tmp_path: Path) -> None:
     a, b = _Talker("a", 0x101, {0x102}), _Talker("b", 0x102, {0x101, 0x102})
     bus = open_bus(_virtual())
@@ -172,6 +179,7 @@ def _now_plus(seconds: float) -> int:
     return round(seconds * 1e9)  # RunClock() counts from its creation: ~ run start
 
 
+@pytest.mark.realtime
 def test_a_silent_other_side_stops_the_run_with_a_clear_reason() -> None:
     options = _virtual(delay_stage=False)
     listener = _Talker("me", 0x101, {0x181})
@@ -192,6 +200,7 @@ def test_a_silent_other_side_stops_the_run_with_a_clear_reason() -> None:
     assert result.foreign == 3 and len(listener.heard) == 3
 
 
+@pytest.mark.realtime
 def test_a_missing_other_side_stops_the_run_after_the_startup_wait() -> None:
     with open_bus(_virtual(delay_stage=False)) as bus:
         result = _runner(bus, [_Talker("me", 0x101, set())], remote="the peer",
@@ -200,6 +209,7 @@ def test_a_missing_other_side_stops_the_run_after_the_startup_wait() -> None:
     assert result.stop_reason.startswith("never heard from the peer in")
 
 
+@pytest.mark.realtime
 def test_sigterm_ends_the_run_cleanly() -> None:
     before = signal.getsignal(signal.SIGTERM)
     with open_bus(_virtual(delay_stage=False)) as bus:
