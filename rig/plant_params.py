@@ -50,6 +50,8 @@ class PlantParams:
                                   f"{'non-negative' if name in may_be_zero else 'positive'}")
         if self.l1 > self.L1:
             raise ConfigError(f"plant parameter l1={self.l1} lies beyond the link (L1={self.L1})")
+        if self.l2 > self.L2:
+            raise ConfigError(f"plant parameter l2={self.l2} lies beyond the link (L2={self.L2})")
         return self
 
     def with_values(self, **changes: float) -> PlantParams:

@@ -21,7 +21,7 @@ from fmpy.validation import validate_fmu
 from cosim import fmu_build
 from cosim.fmu_variables import BY_NAME, VARIABLES
 from cosim.plant import Plant
-from rig.errors import PlantError
+from rig.errors import ConfigError, PlantError
 from rig.plant_params import PlantParams, parameter_names
 
 CONFIG_H = fmu_build.SOURCE_DIR / "config.h"
@@ -69,9 +69,14 @@ def test_defaults_agree_between_c_xml_and_python(plant: Plant) -> None:
 
 
 @pytest.mark.parametrize("name,value", [("m1", -1.0), ("L1", 0.0), ("J2", float("nan")),
-                                        ("substep", 0.0), ("track_limit", -0.5)])
+                                        ("substep", 0.0), ("track_limit", -0.5),
+                                        ("l1", 0.5000001), ("l2", 0.7500001)])
 def test_bad_parameter_is_refused_with_its_name(plant: Plant, name: str, value: float) -> None:
+    """By the FMU, and (for the plant parameters) by PlantParams.validated the same way."""
     params = PlantParams()
+    if name != "substep":
+        with pytest.raises(ConfigError, match=rf"\b{name}\b"):
+            params.with_values(**{name: value}).validated()
     with pytest.raises(PlantError, match=rf"\b{name}\b"):
         if name == "substep":
             with Plant(plant.path, substep_s=value) as other:

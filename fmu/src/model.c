@@ -132,5 +132,9 @@ const char *model_invalid_parameter(const Params *p, double substep, const char 
         *rule = "not beyond L1";
         return "l1";
     }
+    if (p->l2 > p->L2) {
+        *rule = "not beyond L2";
+        return "l2";
+    }
     return 0;
 }
