@@ -1,25 +1,39 @@
 """Build the plant FMUs (FMI 2.0 and 3.0 Co-Simulation) from ``fmu/src``.
 
-One command: ``dip-rig build-fmu`` (or ``python -m cosim.fmu_build``). ``ensure_fmu`` rebuilds
-automatically when an FMU is missing or older than its sources. The archives are reproducible:
-fixed zip timestamps, so the same sources and compiler give the same checksum.
+One command: ``dip-rig build-fmu`` (or ``python -m cosim.fmu_build``). The variable table in
+``cosim/fmu_variables.py`` is the one source of the numbering: the build generates the C header
+``fmu_variables.h`` and both model descriptions from it. Everything is compiled in a temporary
+folder from copies of the sources (the source tree is only read). ``ensure_fmu`` rebuilds when
+the build key stored in the FMU (a SHA-256 over everything that goes into it but the binary,
+and this build script) differs from the current one: a changed source, table or default
+rebuilds; a touched but unchanged file does not. The archives are reproducible: fixed zip
+timestamps, so the same sources and compiler give the same checksum.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import re
 import shutil
 import subprocess
 import tempfile
 import zipfile
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Literal
 from xml.sax.saxutils import quoteattr
 
 import fmpy
 
-from cosim.fmu_variables import MODEL_GUID, MODEL_IDENTIFIER, VARIABLES, Variable
+from cosim.fmu_variables import (
+    MODEL_GUID,
+    MODEL_IDENTIFIER,
+    OUTPUT_NAMES,
+    START_NAMES,
+    VARIABLES,
+    Variable,
+)
 from rig.errors import PlantError
 
 FmiVersion = Literal[2, 3]
@@ -27,6 +41,8 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 FMU_DIR = REPO_ROOT / "fmu"
 SOURCE_DIR = FMU_DIR / "src"
 COMMON_SOURCES = ["model.c", "instance.c"]
+GENERATED_HEADER = "fmu_variables.h"
+_KEY_PREFIX = b"dip-rig build key sha256:"  # the zip comment of a built FMU
 _ZIP_DATE = (2020, 1, 1, 0, 0, 0)
 _UNITS = {  # unit -> SI base-unit exponents, for the UnitDefinitions both versions need
     "s": {"s": 1}, "m": {"m": 1}, "rad": {"rad": 1}, "N": {"kg": 1, "m": 1, "s": -2},
@@ -45,43 +61,73 @@ def _glue(version: FmiVersion) -> str:
     return f"fmi{version}_glue.c"
 
 
-def _build_inputs() -> list[Path]:
-    import rig.plant_params  # the start values in the model description are its defaults
+def _archive_files(version: FmiVersion) -> dict[str, bytes]:
+    """Every file of the FMU but its binary, from the sources and the table as they are now."""
+    sources = [*COMMON_SOURCES, _glue(version)]
+    files: dict[str, bytes] = {
+        "modelDescription.xml": model_description(version, sources).encode(),
+        f"sources/{GENERATED_HEADER}": variables_header().encode(),
+    }
+    for src in sorted(SOURCE_DIR.iterdir()):
+        if src.name == GENERATED_HEADER:
+            raise PlantError(f"{src} shadows the generated header: remove it")
+        if src.suffix == ".h" or src.name in sources:
+            files[f"sources/{src.name}"] = src.read_bytes()
+    if version == 3:
+        files["sources/buildDescription.xml"] = build_description(sources).encode()
+    return files
 
-    return [*SOURCE_DIR.iterdir(), Path(__file__), Path(__file__).with_name("fmu_variables.py"),
-            Path(rig.plant_params.__file__)]
+
+def _key(files: dict[str, bytes]) -> str:
+    digest = hashlib.sha256(Path(__file__).read_bytes())  # the compiler flags live here
+    for name in sorted(files):
+        digest.update(f"\0{name}\0{len(files[name])}\0".encode())
+        digest.update(files[name])
+    return digest.hexdigest()
 
 
-def ensure_fmu(version: FmiVersion = 2) -> Path:
-    """The FMU's path, building it first if it is missing or older than any of its inputs."""
-    target = fmu_path(version)
-    if target.exists():
-        built = target.stat().st_mtime
-        if all(p.stat().st_mtime <= built for p in _build_inputs()):
-            return target
-    return build_fmu(version)
+def build_key(version: FmiVersion) -> str:
+    """The key a freshly built FMU of this version would store (hex SHA-256)."""
+    return _key(_archive_files(version))
+
+
+def stored_key(path: Path) -> str | None:
+    """The build key stored in a built FMU, or None (no FMU, not ours, unreadable)."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            comment = archive.comment
+    except (OSError, zipfile.BadZipFile):
+        return None
+    return comment[len(_KEY_PREFIX):].decode() if comment.startswith(_KEY_PREFIX) else None
+
+
+def ensure_fmu(version: FmiVersion = 2, target: Path | None = None) -> Path:
+    """The FMU's path, building it first if it is missing or was built from other inputs."""
+    target = target or fmu_path(version)
+    if stored_key(target) == build_key(version):
+        return target
+    return build_fmu(version, target)
 
 
 def build_fmu(version: FmiVersion, target: Path | None = None) -> Path:
     """Compile and package the FMU; returns its path. Raises PlantError on failure."""
     target = target or fmu_path(version)
+    files = _archive_files(version)
     with tempfile.TemporaryDirectory(prefix="dip-fmu-") as tmp:
         root = Path(tmp)
-        sources = [*COMMON_SOURCES, _glue(version)]
-        files: dict[str, bytes] = {
-            "modelDescription.xml": model_description(version, sources).encode(),
-        }
-        for src in sorted(SOURCE_DIR.iterdir()):
-            if src.suffix == ".h" or src.name in sources:
-                files[f"sources/{src.name}"] = src.read_bytes()
-        if version == 3:
-            files["sources/buildDescription.xml"] = build_description(sources).encode()
+        source_copy = root / "sources"
+        source_copy.mkdir()
+        for name, data in files.items():  # compile exactly the bytes that go into the FMU
+            if name.startswith("sources/"):
+                (source_copy / name.removeprefix("sources/")).write_bytes(data)
         platform = fmpy.platform if version == 2 else fmpy.platform_tuple
         binary = root / f"{MODEL_IDENTIFIER}.so"
-        _compile(sources, binary)
+        _compile(source_copy, [*COMMON_SOURCES, _glue(version)], binary)
         files[f"binaries/{platform}/{MODEL_IDENTIFIER}.so"] = binary.read_bytes()
         partial = root / target.name
         with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as archive:
+            archive.comment = _KEY_PREFIX + _key({n: d for n, d in files.items()
+                                                  if not n.startswith("binaries/")}).encode()
             for name in sorted(files):
                 archive.writestr(zipfile.ZipInfo(name, _ZIP_DATE), files[name])
         target.parent.mkdir(parents=True, exist_ok=True)
@@ -92,14 +138,14 @@ def build_fmu(version: FmiVersion, target: Path | None = None) -> Path:
     return target
 
 
-def _compile(sources: list[str], output: Path) -> None:
+def _compile(source_dir: Path, sources: list[str], output: Path) -> None:
     compiler = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
     if compiler is None:
         raise PlantError("no C compiler found: install gcc (Debian: apt-get install gcc)")
     headers = Path(fmpy.__file__).parent / "c-code"
     cmd = [compiler, "-std=c99", "-D_POSIX_C_SOURCE=200809L", "-O2", "-fPIC", "-shared",
-           "-fvisibility=hidden", "-Wall", "-Werror", f"-I{headers}", f"-I{SOURCE_DIR}",
-           "-o", str(output), *[str(SOURCE_DIR / s) for s in sources], "-lm"]
+           "-fvisibility=hidden", "-Wall", "-Werror", f"-I{headers}", f"-I{source_dir}",
+           "-o", str(output), *[str(source_dir / s) for s in sources], "-lm"]
     result = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if result.returncode != 0:
         raise PlantError(f"compiling the plant FMU failed:\n{result.stderr.strip()}")
@@ -108,6 +154,102 @@ def _compile(sources: list[str], output: Path) -> None:
 def sha256(path: Path) -> str:
     """Hex SHA-256 of a file: the FMU checksum that runs record as provenance."""
     return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+# --- the generated C header -------------------------------------------------------------------
+
+_C_NAME = re.compile(r"[A-Z][A-Z0-9_]*\Z")
+_KINDS = {("Real", "input"): "VK_REAL_INPUT", ("Real", "output"): "VK_REAL_OUTPUT",
+          ("Real", "parameter"): "VK_REAL_PARAMETER", ("Real", "independent"): "VK_TIME",
+          ("Boolean", "output"): "VK_BOOLEAN_OUTPUT"}  # what instance.c knows how to serve
+
+
+def _c_double(value: float) -> str:
+    """A C double literal that reads back as exactly ``value`` (repr is the shortest such)."""
+    text = repr(float(value))
+    if text in ("inf", "-inf", "nan"):
+        raise PlantError(f"start value {text} cannot be a C constant")
+    return text if any(c in text for c in ".en") else text + ".0"
+
+
+def _c_comment(text: str) -> str:
+    return text.replace("*/", "* /")
+
+
+def _check_table() -> None:
+    """The generated header must compile to what the table says: refuse what it cannot."""
+    columns: list[tuple[str, list[object]]] = [("name", [v.name for v in VARIABLES]),
+                                               ("value reference", [v.vr for v in VARIABLES]),
+                                               ("C name", [v.symbol for v in VARIABLES])]
+    for what, values in columns:
+        seen = sorted({str(x) for x in values if values.count(x) > 1})
+        if seen:
+            raise PlantError(f"the variable table repeats the {what}(s) {', '.join(seen)}")
+    for v in VARIABLES:
+        if not _C_NAME.match(v.symbol) or v.vr < 0:
+            raise PlantError(f"variable {v.name}: C name {v.symbol} or value reference {v.vr} "
+                             "is not usable")
+        if (v.type, v.causality) not in _KINDS:
+            raise PlantError(f"variable {v.name}: a {v.causality} {v.type} is not supported by "
+                             "fmu/src/instance.c")
+
+
+def _c_initializer(items: Iterable[str]) -> str:
+    """A brace initializer for a macro: one item a line, lines continued with backslashes."""
+    return "{ \\\n" + ", \\\n".join(f"    {item}" for item in items) + " }"
+
+
+def variables_header() -> str:
+    """The text of ``fmu_variables.h``: value references, their kinds and start values, the
+    state's output and start-value references in state order."""
+    _check_table()
+    by_name = {v.name: v for v in VARIABLES}
+    width = max(len(v.symbol) for v in VARIABLES) + 1
+    enum = ",\n".join(f"    {v.symbol:<{width}}= {v.vr}"
+                      for v in sorted(VARIABLES, key=lambda v: v.vr))
+    notes = "\n".join(f" *   {v.symbol:<{width}}{v.causality} {v.type}"
+                      f"{f', {v.unit}' if v.unit else ''}: {_c_comment(v.description)}"
+                      for v in sorted(VARIABLES, key=lambda v: v.vr))
+    kinds = _c_initializer(f"[{v.symbol}] = {_KINDS[v.type, v.causality]}" for v in VARIABLES)
+    starts = _c_initializer(f"[{v.symbol}] = {_c_double(v.start)}"
+                            for v in VARIABLES if v.start is not None)
+    outputs = ", ".join(by_name[n].symbol for n in OUTPUT_NAMES)
+    start_refs = ", ".join(by_name[n].symbol for n in START_NAMES)
+    return f"""/* GENERATED by cosim/fmu_build.py from the table in cosim/fmu_variables.py:
+ * do not edit. It exists in the build's temporary folder and in the FMU's sources/ only.
+ *
+ * Value references:
+{notes}
+ */
+#ifndef DIP_FMU_VARIABLES_H
+#define DIP_FMU_VARIABLES_H
+
+#define MODEL_IDENTIFIER {MODEL_IDENTIFIER}
+#define MODEL_GUID "{MODEL_GUID}"
+
+typedef enum {{
+{enum}
+}} ValueReference;
+
+/* One more than the largest value reference: the length of arrays indexed by one. */
+#define VR_COUNT {max(v.vr for v in VARIABLES) + 1}
+
+/* What a value reference is; numbers the table does not use are VK_NONE. */
+typedef enum {{
+    VK_NONE = 0, VK_REAL_INPUT, VK_REAL_OUTPUT, VK_REAL_PARAMETER, VK_TIME, VK_BOOLEAN_OUTPUT
+}} VariableKind;
+
+/* Initializers for arrays of VR_COUNT elements, indexed by value reference. */
+#define VARIABLE_KINDS {kinds}
+#define VARIABLE_STARTS {starts}
+
+/* The state q = [x, theta1, theta2, dx, dtheta1, dtheta2]: its outputs, its start values. */
+#define STATE_SIZE {len(OUTPUT_NAMES)}
+#define STATE_OUTPUTS {{ {outputs} }}
+#define STATE_STARTS {{ {start_refs} }}
+
+#endif
+"""
 
 
 # --- model descriptions ---------------------------------------------------------------------

@@ -1,8 +1,9 @@
 """The plant FMU's variables: names, value references, causality, units, start values.
 
-This table is the contract that tools and logs rely on. ``fmu/src/config.h`` holds the same
-value references for the C code; ``tests/test_fmu_contract.py`` checks the two, and the built
-model descriptions, against each other.
+This table is the contract that tools and logs rely on, and the one source of the numbering:
+the FMU build (``cosim/fmu_build.py``) generates both model descriptions and the C header
+``fmu_variables.h`` (value-reference enum, kinds, start values) from it.
+``tests/test_fmu_contract.py`` reads the built binaries back by value reference against it.
 """
 
 from __future__ import annotations
@@ -21,6 +22,9 @@ Causality = Literal["input", "output", "parameter", "independent"]
 
 @dataclass(frozen=True)
 class Variable:
+    """One FMI variable. ``c_name`` overrides the C enum name (``VR_`` + upper-cased name) where
+    upper-casing would collide (``l1`` and ``L1``) or read badly."""
+
     name: str
     vr: int
     causality: Causality
@@ -28,6 +32,14 @@ class Variable:
     description: str
     start: float | None = None
     type: Literal["Real", "Boolean"] = "Real"
+    c_name: str | None = None
+
+    @property
+    def symbol(self) -> str:
+        """The value reference's name in the generated C header, e.g. ``VR_THETA1``."""
+        return "VR_" + (self.c_name or self.name.upper())
+
+
 
 
 _DEFAULTS = PlantParams()
@@ -48,6 +60,7 @@ _STATES = [("x", "m", "cart position"),
            ("dx", "m/s", "cart velocity"),
            ("dtheta1", "rad/s", "lower link angular velocity"),
            ("dtheta2", "rad/s", "upper link angular velocity")]
+_P_C_NAMES = {"l1": "LC1", "l2": "LC2", "f": "FRICTION"}  # VR_L1 is L1's; "f" alone is terse
 START_NAMES = ["x0", "theta1_0", "theta2_0", "dx0", "dtheta1_0", "dtheta2_0"]
 OUTPUT_NAMES = [name for name, _, _ in _STATES]
 
@@ -56,7 +69,8 @@ VARIABLES: list[Variable] = [
     Variable("F", 0, "input", "N", "horizontal force on the cart", start=0.0),
     *[Variable(name, 1 + i, "output", unit, text) for i, (name, unit, text) in enumerate(_STATES)],
     *[Variable(name, 10 + i, "parameter", _P_UNITS[name], _P_TEXT[name],
-               start=getattr(_DEFAULTS, name)) for i, name in enumerate(_P_UNITS)],
+               start=getattr(_DEFAULTS, name), c_name=_P_C_NAMES.get(name))
+      for i, name in enumerate(_P_UNITS)],
     Variable("substep", 24, "parameter", "s", "RK4 sub-step (upper bound) inside each doStep",
              start=DEFAULT_SUBSTEP_S),
     *[Variable(name, 30 + i, "parameter", unit, f"start value of {state}", start=0.0)

@@ -2,20 +2,25 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
-import re
 import shutil
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
 import zipfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
-from fmpy import read_model_description, simulate_fmu
+from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
 
 from cosim import fmu_build
@@ -24,7 +29,70 @@ from cosim.plant import Plant
 from rig.errors import ConfigError, PlantError
 from rig.plant_params import PlantParams, parameter_names
 
-CONFIG_H = fmu_build.SOURCE_DIR / "config.h"
+Log = list[tuple[int, str, str]]  # (status, category, message) exactly as the FMU passed them
+
+
+@contextmanager
+def raw_instance(path: Path, logging_on: bool = False) -> Iterator[tuple[Any, Log]]:
+    """An fmpy instance of the FMU whose logger keeps what the FMU passed, unformatted.
+
+    For FMI 2 the logger is a plain ctypes callback without fmpy's formatting proxy, as a plain
+    importer has it: the FMU's format string arrives as it is.
+    """
+    md = read_model_description(str(path))
+    unzipped = extract(str(path))
+    log: Log = []
+    ident = md.coSimulation.modelIdentifier
+    fmu: Any
+    keep: Any
+    if md.fmiVersion.startswith("2"):
+        def keep2(env: object, name: bytes, status: int, category: bytes, msg: bytes) -> None:
+            log.append((status, category.decode(), msg.decode()))
+        keep = fmi2CallbackLoggerTYPE(keep2)
+        callbacks = fmi2CallbackFunctions()
+        callbacks.logger = keep
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipped, modelIdentifier=ident,
+                        instanceName="raw")
+        fmu.instantiate(callbacks=callbacks, loggingOn=logging_on)
+    else:
+        def keep(env: object, status: int, category: bytes, msg: bytes) -> None:
+            log.append((status, category.decode(), msg.decode()))
+        fmu = FMU3Slave(guid=md.guid, unzipDirectory=unzipped, modelIdentifier=ident,
+                        instanceName="raw")
+        fmu.instantiate(loggingOn=logging_on, logMessage=keep)
+    try:
+        yield fmu, log
+    finally:
+        fmu.freeInstance()
+        shutil.rmtree(unzipped, ignore_errors=True)
+
+
+def _is2(fmu: Any) -> bool:
+    return isinstance(fmu, FMU2Slave)
+
+
+def get_real(fmu: Any, vrs: list[int]) -> list[float]:
+    return list(fmu.getReal(vrs) if _is2(fmu) else fmu.getFloat64(vrs))
+
+
+def set_real(fmu: Any, vrs: list[int], values: list[float]) -> None:
+    (fmu.setReal if _is2(fmu) else fmu.setFloat64)(vrs, values)
+
+
+def initialize(fmu: Any, start_time: float = 0.0, **values: float) -> None:
+    """Parameters and start values by name, then through initialization at ``start_time``."""
+    if values:
+        set_real(fmu, [BY_NAME[n].vr for n in values], list(values.values()))
+    if _is2(fmu):
+        fmu.setupExperiment(startTime=start_time)
+        fmu.enterInitializationMode()
+    else:
+        fmu.enterInitializationMode(startTime=start_time)
+    fmu.exitInitializationMode()
+
+
+def do_step(fmu: Any, t: float, h: float) -> None:
+    fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
 
 
 @pytest.mark.parametrize("version", [2, 3])
@@ -32,25 +100,46 @@ def test_fmpy_validate_finds_no_problems(fmu_paths, version: int) -> None:
     assert validate_fmu(str(fmu_paths[version])) == []
 
 
-def _c_enum() -> dict[str, int]:
-    """VR_NAME = number pairs from config.h, without the VR_ prefix."""
-    return {m[1]: int(m[2]) for m in re.finditer(r"\bVR_(\w+)\s*=\s*(\d+)", CONFIG_H.read_text())}
-
-
-def test_value_references_agree_between_c_table_and_xml(fmu_paths) -> None:
-    c_enum = _c_enum()
-    c_enum.pop("COUNT")
-    # C names are the upper-cased FMI names, with l1/l2 as LC1/LC2 and f as FRICTION
-    rename = {"l1": "LC1", "l2": "LC2", "f": "FRICTION"}
-    by_c_name = {rename.get(v.name, v.name.upper()): v for v in VARIABLES}
-    assert len(by_c_name) == len(VARIABLES)
-    for c_name, vr in c_enum.items():
-        assert by_c_name[c_name].vr == vr, c_name
-    assert len(c_enum) == len(VARIABLES)
+def test_fmus_are_built_from_the_table_as_it_is(fmu_paths) -> None:
+    """Model descriptions number the variables as the table does; the C header inside is the
+    one generated from the table now; the build key says nothing else changed either."""
     for version, path in fmu_paths.items():
         md = read_model_description(str(path))
         xml = {v.name: v.valueReference for v in md.modelVariables}
         assert xml == {v.name: v.vr for v in VARIABLES}, f"FMI {version}"
+        with zipfile.ZipFile(path) as z:
+            header = z.read(f"sources/{fmu_build.GENERATED_HEADER}").decode()
+        assert header == fmu_build.variables_header()
+        assert fmu_build.stored_key(path) == fmu_build.build_key(version)
+    assert not (fmu_build.SOURCE_DIR / fmu_build.GENERATED_HEADER).exists()  # never hand-kept
+
+
+def test_the_binary_serves_each_value_reference_as_the_table_says(fmu_paths) -> None:
+    """Read back by value reference through fmpy: every Float64 of the table starts at the
+    table's start value, exactly; inputs and parameters take a value and give back that one
+    (no two share storage); outputs, time and numbers the table does not use refuse."""
+    reals = [v for v in VARIABLES if v.type == "Real"]
+    settable = [v.vr for v in reals if v.causality in ("input", "parameter")]
+    unused = sorted(set(range(max(v.vr for v in VARIABLES) + 3)) - {v.vr for v in VARIABLES})
+    for path in fmu_paths.values():
+        with raw_instance(path) as (fmu, _):
+            assert get_real(fmu, [v.vr for v in reals]) == [v.start or 0.0 for v in reals]
+            marks = [1000.0 + vr for vr in settable]
+            set_real(fmu, settable, marks)
+            assert get_real(fmu, settable) == marks
+            for v in VARIABLES:
+                if v.type == "Boolean":
+                    assert list(fmu.getBoolean([v.vr])) == [False]
+                    with pytest.raises(FMICallException):
+                        get_real(fmu, [v.vr])
+                if v.causality in ("output", "independent"):
+                    with pytest.raises(FMICallException):
+                        set_real(fmu, [v.vr], [1.0])
+            for vr in unused:
+                with pytest.raises(FMICallException):
+                    get_real(fmu, [vr])
+                with pytest.raises(FMICallException):
+                    set_real(fmu, [vr], [1.0])
 
 
 def test_defaults_agree_between_c_xml_and_python(plant: Plant) -> None:
@@ -58,13 +147,13 @@ def test_defaults_agree_between_c_xml_and_python(plant: Plant) -> None:
     starts = {v.name: float(v.start) for v in md.modelVariables if v.causality == "parameter"}
     defaults = PlantParams().as_dict()
     for name in parameter_names():
-        assert starts[name] == pytest.approx(defaults[name], rel=1e-15), name
+        assert starts[name] == defaults[name], name  # exactly: repr round-trips
     plant.fmu.reset()  # a fresh instance: the C defaults are what getReal reports
     vrs = [BY_NAME[n].vr for n in starts]
     get = plant.fmu.getReal if plant.fmi_version == 2 else plant.fmu.getFloat64
     c_values = dict(zip(starts, get(vrs), strict=True))
     for name, start in starts.items():
-        assert c_values[name] == pytest.approx(start, rel=1e-15), name
+        assert c_values[name] == start, name  # exactly: the header is generated from repr
     plant.start()
 
 
@@ -174,19 +263,53 @@ def test_sources_in_the_fmu_rebuild_with_fmpy_compile(fmu_paths, tmp_path: Path,
         assert result["theta1"][-1] == pytest.approx(reference.state()[1], abs=1e-12)
 
 
-def test_build_is_reproducible_and_rebuilds_when_sources_change(tmp_path: Path) -> None:
+def test_build_is_reproducible_and_only_reads_the_sources(tmp_path: Path) -> None:
+    before = {p.name: p.stat().st_mtime_ns for p in fmu_build.SOURCE_DIR.iterdir()}
     a = fmu_build.build_fmu(2, tmp_path / "a.fmu")
     b = fmu_build.build_fmu(2, tmp_path / "b.fmu")
     assert fmu_build.sha256(a) == fmu_build.sha256(b)
-    target = fmu_build.ensure_fmu(2)
-    before = target.stat().st_mtime
-    source = fmu_build.SOURCE_DIR / "model.c"
-    stat = source.stat()
-    try:
-        os.utime(source, (stat.st_atime, before + 10))
-        assert fmu_build.ensure_fmu(2).stat().st_mtime > before
-    finally:
-        os.utime(source, (stat.st_atime, stat.st_mtime))
+    assert {p.name: p.stat().st_mtime_ns for p in fmu_build.SOURCE_DIR.iterdir()} == before
+
+
+def test_ensure_fmu_rebuilds_when_a_source_or_the_table_changes(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Content decides, not mtimes: a touched file alone does not rebuild, a changed source
+    does, and a changed table does, with the binary then numbering as the new table."""
+    builds: list[int] = []
+    build = fmu_build.build_fmu
+
+    def counted(version: fmu_build.FmiVersion, target: Path | None = None) -> Path:
+        builds.append(version)
+        return build(version, target)
+
+    monkeypatch.setattr(fmu_build, "build_fmu", counted)
+    target = tmp_path / "plant.fmu"
+    fmu_build.ensure_fmu(2, target)
+    fmu_build.ensure_fmu(2, target)
+    assert builds == [2]
+    sources = tmp_path / "src"  # a copy: the real source tree is never written
+    shutil.copytree(fmu_build.SOURCE_DIR, sources)
+    monkeypatch.setattr(fmu_build, "SOURCE_DIR", sources)
+    os.utime(sources / "model.c", (1e9, 4e9))  # touched, far in the future, same content
+    fmu_build.ensure_fmu(2, target)
+    assert builds == [2]
+    with (sources / "model.c").open("a") as f:
+        f.write("/* changed */\n")
+    fmu_build.ensure_fmu(2, target)
+    assert builds == [2, 2]
+    # the table: g renumbered to an unused 29, with another default
+    assert 29 not in {v.vr for v in VARIABLES}
+    table = [dataclasses.replace(v, vr=29, start=1.62) if v.name == "g" else v
+             for v in VARIABLES]
+    monkeypatch.setattr(fmu_build, "VARIABLES", table)
+    fmu_build.ensure_fmu(2, target)
+    assert builds == [2, 2, 2]
+    assert {v.name: v.valueReference for v in read_model_description(str(target)
+                                                                     ).modelVariables}["g"] == 29
+    with raw_instance(target) as (fmu, _):
+        assert get_real(fmu, [29]) == [1.62]
+        with pytest.raises(FMICallException):
+            get_real(fmu, [BY_NAME["g"].vr])
 
 
 def test_model_description_declares_outputs_without_direct_feedthrough(fmu_paths) -> None:

@@ -5,34 +5,20 @@
 #include <string.h>
 #include "instance.h"
 
-/* What each value reference is, for access checks. */
-typedef enum { K_NONE = 0, K_INPUT, K_OUTPUT, K_PARAM, K_TIME, K_BOOL } Kind;
+/* Everything about the variables comes from the generated fmu_variables.h (the table in
+ * cosim/fmu_variables.py): what each value reference is, and its start value. */
+static const VariableKind kinds[VR_COUNT] = VARIABLE_KINDS;
+static const double starts[VR_COUNT] = VARIABLE_STARTS;
+static const unsigned state_outputs[STATE_SIZE] = STATE_OUTPUTS;
+static const unsigned state_starts[STATE_SIZE] = STATE_STARTS;
+/* the table's state and model.h's must have the same length */
+typedef char state_size_matches[STATE_SIZE == sizeof(((PlantState *)0)->q) / sizeof(double)
+                                 ? 1 : -1];
 
-static Kind kind_of(unsigned vr) {
-    if (vr == VR_F) return K_INPUT;
-    if (vr >= VR_X && vr <= VR_DTHETA2) return K_OUTPUT;
-    if (vr >= VR_MC && vr <= VR_SUBSTEP) return K_PARAM;
-    if (vr >= VR_X0 && vr <= VR_DTHETA2_0) return K_PARAM;
-    if (vr == VR_AT_LIMIT) return K_BOOL;
-    if (vr == VR_TIME) return K_TIME;
-    return K_NONE;
-}
-
-/* Defaults: Bogdanov (2004) lab set, uniform rods (l = L/2, J = m L^2 / 12); the same numbers
- * are the start values in the model descriptions (checked by a test). */
-static void set_defaults(double *r) {
-    memset(r, 0, VR_COUNT * sizeof r[0]);
-    r[VR_MC] = 1.5; r[VR_M1] = 0.5; r[VR_M2] = 0.75;
-    r[VR_L1] = 0.5; r[VR_L2] = 0.75;
-    r[VR_LC1] = 0.25; r[VR_LC2] = 0.375;
-    r[VR_J1] = 0.5 * 0.5 * 0.5 / 12.0; r[VR_J2] = 0.75 * 0.75 * 0.75 / 12.0;
-    r[VR_G] = 9.81;
-    r[VR_TRACK_LIMIT] = 1.0;
-    r[VR_SUBSTEP] = 2.5e-4;
-}
+static VariableKind kind_of(unsigned vr) { return vr < VR_COUNT ? kinds[vr] : VK_NONE; }
 
 static void publish_outputs(Instance *inst) {
-    for (int i = 0; i < 6; i++) inst->real[VR_X + i] = inst->s.q[i];
+    for (int i = 0; i < STATE_SIZE; i++) inst->real[state_outputs[i]] = inst->s.q[i];
 }
 
 void instance_logf(Instance *inst, Status level, const char *fmt, ...) {
@@ -61,7 +47,7 @@ void instance_release(Instance *inst) {
 }
 
 void instance_reset(Instance *inst) {
-    set_defaults(inst->real);
+    memcpy(inst->real, starts, sizeof starts);
     memset(&inst->s, 0, sizeof inst->s);
     inst->mode = MODE_INSTANTIATED;
 }
@@ -89,11 +75,11 @@ Status instance_exit_init(Instance *inst) {
         instance_logf(inst, ST_ERROR, "invalid parameter %s: must be %s", bad, rule);
         return ST_ERROR;
     }
-    for (int i = 0; i < 6; i++) {
-        const double v = inst->real[VR_X0 + i];
+    for (int i = 0; i < STATE_SIZE; i++) {
+        const double v = inst->real[state_starts[i]];
         if (!isfinite(v)) {
-            instance_logf(inst, ST_ERROR, "invalid start value (value reference %d): not finite",
-                          VR_X0 + i);
+            instance_logf(inst, ST_ERROR, "invalid start value (value reference %u): not finite",
+                          state_starts[i]);
             return ST_ERROR;
         }
         inst->s.q[i] = v;
@@ -127,7 +113,7 @@ Status instance_do_step(Instance *inst, double current_time, double step) {
     model_advance(&inst->p, &inst->s, inst->real[VR_F], step, parts < 1.0 ? 1 : (int)parts);
     inst->real[VR_TIME] = current_time + step;
     publish_outputs(inst);
-    for (int i = 0; i < 6; i++) {
+    for (int i = 0; i < STATE_SIZE; i++) {
         if (!isfinite(inst->s.q[i])) {
             instance_logf(inst, ST_ERROR, "state became non-finite at t=%g", current_time + step);
             inst->mode = MODE_TERMINATED;
@@ -144,8 +130,8 @@ static Status bad_vr(Instance *inst, unsigned vr, const char *what) {
 
 Status instance_get_real(Instance *inst, const unsigned vr[], size_t n, double values[]) {
     for (size_t i = 0; i < n; i++) {
-        const Kind k = vr[i] < VR_COUNT ? kind_of(vr[i]) : K_NONE;
-        if (k == K_NONE || k == K_BOOL) return bad_vr(inst, vr[i], "get Float64");
+        const VariableKind k = kind_of(vr[i]);
+        if (k == VK_NONE || k == VK_BOOLEAN_OUTPUT) return bad_vr(inst, vr[i], "get Float64");
         values[i] = inst->real[vr[i]];
     }
     return ST_OK;
@@ -153,10 +139,10 @@ Status instance_get_real(Instance *inst, const unsigned vr[], size_t n, double v
 
 Status instance_set_real(Instance *inst, const unsigned vr[], size_t n, const double values[]) {
     for (size_t i = 0; i < n; i++) {
-        const Kind k = vr[i] < VR_COUNT ? kind_of(vr[i]) : K_NONE;
-        if (k == K_INPUT) {
+        const VariableKind k = kind_of(vr[i]);
+        if (k == VK_REAL_INPUT) {
             inst->real[vr[i]] = values[i];
-        } else if (k == K_PARAM) {
+        } else if (k == VK_REAL_PARAMETER) {
             if (inst->mode != MODE_INSTANTIATED && inst->mode != MODE_INIT) {
                 instance_logf(inst, ST_ERROR, "parameter (value reference %u) is fixed after "
                               "initialization; call reset first", vr[i]);
@@ -172,7 +158,7 @@ Status instance_set_real(Instance *inst, const unsigned vr[], size_t n, const do
 
 Status instance_get_bool(Instance *inst, const unsigned vr[], size_t n, int values[]) {
     for (size_t i = 0; i < n; i++) {
-        if (vr[i] != VR_AT_LIMIT) return bad_vr(inst, vr[i], "get Boolean");
+        if (vr[i] != VR_AT_LIMIT) return bad_vr(inst, vr[i], "get Boolean"); /* the only one */
         values[i] = inst->s.stop != 0;
     }
     return ST_OK;

@@ -10,7 +10,7 @@
 #define DIP_INSTANCE_H
 
 #include <stddef.h>
-#include "config.h"
+#include "fmu_variables.h" /* generated from cosim/fmu_variables.py by the build */
 #include "model.h"
 
 typedef enum { ST_OK = 0, ST_WARNING = 1, ST_ERROR = 3 } Status;
