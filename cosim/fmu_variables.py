@@ -2,7 +2,7 @@
 
 This table is the contract that tools and logs rely on, and the one source of the numbering:
 the FMU build (``cosim/fmu_build.py``) generates both model descriptions and the C header
-``fmu_variables.h`` (value-reference enum, kinds, start values) from it.
+``fmu_variables.h`` (value-reference enum, kinds, start values, log categories) from it.
 ``tests/test_fmu_contract.py`` reads the built binaries back by value reference against it.
 """
 
@@ -40,6 +40,28 @@ class Variable:
         return "VR_" + (self.c_name or self.name.upper())
 
 
+@dataclass(frozen=True)
+class LogCategory:
+    """A log category the C code logs under (declared in both model descriptions).
+
+    ``debug`` categories follow ``loggingOn`` (instantiate, setDebugLogging without names);
+    the others (errors) are on from instantiation and go off only when named.
+    """
+
+    name: str
+    symbol: str
+    description: str
+    debug: bool
+
+
+LOG_CATEGORIES: list[LogCategory] = [
+    LogCategory("logStatusError", "LOG_STATUS_ERROR",
+                "errors: refused calls, invalid parameters, failed steps (status Error); on "
+                "unless switched off by naming it in setDebugLogging", debug=False),
+    LogCategory("logEvents", "LOG_EVENTS",
+                "the cart reaching or leaving an end stop (status OK); a debug category: off "
+                "unless logging is on", debug=True),
+]
 
 
 _DEFAULTS = PlantParams()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import math
 import os
@@ -24,7 +25,7 @@ from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
 
 from cosim import fmu_build
-from cosim.fmu_variables import BY_NAME, VARIABLES
+from cosim.fmu_variables import BY_NAME, LOG_CATEGORIES, VARIABLES
 from cosim.plant import Plant
 from rig.errors import ConfigError, PlantError
 from rig.plant_params import PlantParams, parameter_names
@@ -107,6 +108,7 @@ def test_fmus_are_built_from_the_table_as_it_is(fmu_paths) -> None:
         md = read_model_description(str(path))
         xml = {v.name: v.valueReference for v in md.modelVariables}
         assert xml == {v.name: v.vr for v in VARIABLES}, f"FMI {version}"
+        assert [c.name for c in md.logCategories] == [c.name for c in LOG_CATEGORIES]
         with zipfile.ZipFile(path) as z:
             header = z.read(f"sources/{fmu_build.GENERATED_HEADER}").decode()
         assert header == fmu_build.variables_header()
@@ -335,3 +337,96 @@ def test_a_closed_plant_refuses_to_run(fmu_paths: dict[int, Path]) -> None:
         with pytest.raises(PlantError, match="the plant is closed"):
             plant.at_limit()
         plant.close()  # twice is harmless
+
+
+# --- logging and doStep's time check (through fmpy, on the built binaries) --------------------
+
+def _events(log: Log) -> list[str]:
+    return [msg for _, category, msg in log if category == "logEvents"]
+
+
+def _errors(log: Log) -> list[str]:
+    return [msg for status, category, msg in log if category == "logStatusError" and status == 3]
+
+
+def _end_stop_episode(fmu: Any) -> None:
+    """Hanging, pushed into the right end stop (0.3 m) and pulled out again."""
+    fmu.reset()
+    initialize(fmu, track_limit=0.3, theta1_0=math.pi, theta2_0=math.pi)
+    f = [BY_NAME["F"].vr]
+    for k in range(1600):
+        set_real(fmu, f, [30.0 if k < 1500 else -30.0])
+        do_step(fmu, k * 1e-3, 1e-3)
+
+
+def _provoke_error(fmu: Any) -> None:
+    with pytest.raises(FMICallException) as info:
+        get_real(fmu, [max(v.vr for v in VARIABLES) + 1])  # no such variable
+    assert info.value.status == 3
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_debug_logging_follows_logging_on_and_the_category_list(fmu_paths, version: int) -> None:
+    declared = {c.name for c in LOG_CATEGORIES}
+    with raw_instance(fmu_paths[version]) as (fmu, log):  # loggingOn = false
+        _end_stop_episode(fmu)
+        _provoke_error(fmu)
+        assert _events(log) == [] and len(_errors(log)) == 1  # nothing but the error
+        fmu.setDebugLogging(True, ["logEvents"])
+        log.clear()
+        _end_stop_episode(fmu)
+        assert [m.split(" (")[0] for m in _events(log)] == [
+            "the cart is at the right end stop", "the cart left the end stop by t = 1.501 s"]
+        fmu.setDebugLogging(False, [])  # all debug categories off; errors stay on
+        log.clear()
+        _end_stop_episode(fmu)
+        _provoke_error(fmu)
+        assert _events(log) == [] and len(_errors(log)) == 1
+        fmu.setDebugLogging(False, ["logStatusError"])  # named: errors off too
+        log.clear()
+        _provoke_error(fmu)  # still an Error status, just no message
+        assert log == []
+        fmu.setDebugLogging(True, [])  # everything on
+        _end_stop_episode(fmu)
+        _provoke_error(fmu)
+        assert len(_events(log)) == 2 and len(_errors(log)) == 1
+        log.clear()
+        with pytest.raises(FMICallException):
+            fmu.setDebugLogging(False, ["logEvents", "logNoSuchThing"])
+        assert _errors(log) == ['setDebugLogging: unknown log category "logNoSuchThing" (this '
+                                'FMU has logStatusError, logEvents)']
+        log.clear()
+        _end_stop_episode(fmu)  # the refused call changed nothing: events still on
+        assert len(_events(log)) == 2
+        assert {category for _, category, _ in log} <= declared
+    with raw_instance(fmu_paths[version], logging_on=True) as (fmu, log):
+        _end_stop_episode(fmu)
+        assert len(_events(log)) == 2 and all(status == 0 for status, _, _ in log)
+
+
+def test_logger_gets_plain_text_or_a_format_with_every_percent_doubled(fmu_paths) -> None:
+    """FMI 2's logger message is a printf format: the FMU passes its text as the format with
+    '%' doubled and no arguments, so printf shows the text. FMI 3's is plain text."""
+    text = ('setDebugLogging: unknown log category "50%d%s%" (this FMU has logStatusError, '
+            'logEvents)')
+    raw = {}
+    for version, path in fmu_paths.items():
+        with raw_instance(path) as (fmu, log):
+            with pytest.raises(FMICallException):
+                fmu.setDebugLogging(True, ["50%d%s%"])
+            assert [(status, category) for status, category, _ in log] == [(3, "logStatusError")]
+            raw[version] = log[0][2]
+    assert raw[3] == text
+    assert raw[2] == text.replace("%", "%%")
+    libc = ctypes.CDLL(None)
+    shown = ctypes.create_string_buffer(512)
+    libc.snprintf(shown, ctypes.c_size_t(len(shown)), raw[2].encode())  # what printf makes of it
+    assert shown.value.decode() == text
+
+
+def test_plant_reports_fmu_messages_with_their_percent_signs(plant: Plant) -> None:
+    """Through fmpy's formatting logger proxy (FMI 2) and logMessage (FMI 3): the text itself."""
+    plant.start()
+    with pytest.raises(FMICallException):
+        plant.fmu.setDebugLogging(True, ["100%"])
+    assert plant.messages()[-1].startswith('setDebugLogging: unknown log category "100%" (')

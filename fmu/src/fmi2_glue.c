@@ -1,4 +1,5 @@
 /* FMI 2.0 Co-Simulation entry points: type translation onto instance.c, nothing else. */
+#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 #include "fmi2Functions.h"
@@ -11,35 +12,49 @@ typedef struct {
 
 #define INST ((Instance *)c)
 
+/* FMI 2's logger takes a printf format: the message goes as the format itself, every '%'
+ * doubled and no further arguments, so a logger that formats it and one that prints it as it
+ * comes (a plain importer) both show the text (the latter with the '%'s doubled). */
+static void log_text(const fmi2CallbackFunctions *cb, fmi2String name, fmi2Status status,
+                     fmi2String category, const char *msg) {
+    char format[1024];
+    size_t k = 0;
+    for (const char *c = msg; *c && k + 2 < sizeof format; c++) {
+        if (*c == '%') format[k++] = '%';
+        format[k++] = *c;
+    }
+    format[k] = '\0';
+    cb->logger(cb->componentEnvironment, name, status, category, format);
+}
+
 static void forward_log(void *env, const char *name, Status level, const char *category, const char *msg) {
     const Wrapper *w = env;
-    if (w->callbacks.logger)
-        w->callbacks.logger(w->callbacks.componentEnvironment, name, (fmi2Status)level, category,
-                            "%s", msg);
+    if (w->callbacks.logger) log_text(&w->callbacks, name, (fmi2Status)level, category, msg);
 }
 
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
 
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cats[]) {
-    (void)c; (void)on; (void)n; (void)cats;
-    return fmi2OK;
+    return (fmi2Status)instance_set_debug_logging(INST, on, n, cats);
 }
 
 fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
                               fmi2String resources, const fmi2CallbackFunctions *callbacks,
                               fmi2Boolean visible, fmi2Boolean logging_on) {
-    (void)resources; (void)visible; (void)logging_on;
+    (void)resources; (void)visible;
     if (type != fmi2CoSimulation || !guid || strcmp(guid, MODEL_GUID) != 0) {
-        if (callbacks && callbacks->logger)
-            callbacks->logger(callbacks->componentEnvironment, name, fmi2Error, "logStatusError",
-                              "only Co-Simulation with GUID %s is supported", MODEL_GUID);
+        if (callbacks && callbacks->logger) {
+            char msg[160];
+            snprintf(msg, sizeof msg, "only Co-Simulation with GUID %s is supported", MODEL_GUID);
+            log_text(callbacks, name, fmi2Error, "logStatusError", msg);
+        }
         return NULL;
     }
     Wrapper *w = calloc(1, sizeof *w);
     if (!w) return NULL;
     if (callbacks) w->callbacks = *callbacks;
-    if (!instance_init(&w->core, name, forward_log, w)) { free(w); return NULL; }
+    if (!instance_init(&w->core, name, logging_on, forward_log, w)) { free(w); return NULL; }
     return w;
 }
 

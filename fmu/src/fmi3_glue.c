@@ -13,6 +13,7 @@ typedef struct {
 #define INST ((Instance *)instance)
 #define REFUSE(name) return (fmi3Status)instance_unsupported(INST, #name)
 
+/* FMI 3's logMessage takes the message as plain text (no format): it goes as it is. */
 static void forward_log(void *env, const char *name, Status level, const char *category, const char *msg) {
     (void)name;
     const Wrapper *w = env;
@@ -22,8 +23,7 @@ static void forward_log(void *env, const char *name, Status level, const char *c
 const char *fmi3GetVersion(void) { return fmi3Version; }
 
 fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean on, size_t n, const fmi3String cats[]) {
-    (void)instance; (void)on; (void)n; (void)cats;
-    return fmi3OK;
+    return (fmi3Status)instance_set_debug_logging(INST, on, n, cats);
 }
 
 fmi3Instance fmi3InstantiateCoSimulation(fmi3String name, fmi3String token, fmi3String resources,
@@ -32,7 +32,7 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String name, fmi3String token, fmi3
                                          const fmi3ValueReference required[], size_t n_required,
                                          fmi3InstanceEnvironment env, fmi3LogMessageCallback log,
                                          fmi3IntermediateUpdateCallback intermediate) {
-    (void)resources; (void)visible; (void)logging_on; (void)early_return; (void)required;
+    (void)resources; (void)visible; (void)early_return; (void)required;
     (void)n_required; (void)intermediate;
     if (!token || strcmp(token, MODEL_GUID) != 0 || event_mode_used) {
         if (log) log(env, fmi3Error, "logStatusError",
@@ -43,7 +43,7 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String name, fmi3String token, fmi3
     if (!w) return NULL;
     w->env = env;
     w->log_message = log;
-    if (!instance_init(&w->core, name, forward_log, w)) { free(w); return NULL; }
+    if (!instance_init(&w->core, name, logging_on, forward_log, w)) { free(w); return NULL; }
     return w;
 }
 

@@ -11,6 +11,8 @@ static const VariableKind kinds[VR_COUNT] = VARIABLE_KINDS;
 static const double starts[VR_COUNT] = VARIABLE_STARTS;
 static const unsigned state_outputs[STATE_SIZE] = STATE_OUTPUTS;
 static const unsigned state_starts[STATE_SIZE] = STATE_STARTS;
+static const char *const log_names[LOG_CATEGORY_COUNT] = LOG_CATEGORY_NAMES;
+static const int log_is_debug[LOG_CATEGORY_COUNT] = LOG_CATEGORY_IS_DEBUG;
 /* the table's state and model.h's must have the same length */
 typedef char state_size_matches[STATE_SIZE == sizeof(((PlantState *)0)->q) / sizeof(double)
                                  ? 1 : -1];
@@ -21,24 +23,67 @@ static void publish_outputs(Instance *inst) {
     for (int i = 0; i < STATE_SIZE; i++) inst->real[state_outputs[i]] = inst->s.q[i];
 }
 
-void instance_logf(Instance *inst, Status level, const char *fmt, ...) {
-    if (!inst->log) return;
+static void vlog(Instance *inst, LogCategory category, Status level, const char *fmt, va_list ap) {
+    if (!inst->log || !inst->log_on[category]) return;
     char buf[512];
-    va_list ap;
-    va_start(ap, fmt);
     vsnprintf(buf, sizeof buf, fmt, ap);
-    va_end(ap);
-    inst->log(inst->log_env, inst->name, level, level == ST_ERROR ? "logStatusError" : "logAll", buf);
+    inst->log(inst->log_env, inst->name, level, log_names[category], buf);
 }
 
-int instance_init(Instance *inst, const char *name, LogFunction log, void *log_env) {
+void instance_log(Instance *inst, LogCategory category, Status level, const char *fmt, ...) {
+    va_list ap;
+    va_start(ap, fmt);
+    vlog(inst, category, level, fmt, ap);
+    va_end(ap);
+}
+
+void instance_error(Instance *inst, const char *fmt, ...) {
+    va_list ap;
+    va_start(ap, fmt);
+    vlog(inst, LOG_STATUS_ERROR, ST_ERROR, fmt, ap);
+    va_end(ap);
+}
+
+int instance_init(Instance *inst, const char *name, int logging_on, LogFunction log,
+                  void *log_env) {
     memset(inst, 0, sizeof *inst);
     inst->name = strdup(name ? name : "plant");
     if (!inst->name) return 0;
     inst->log = log;
     inst->log_env = log_env;
+    for (int i = 0; i < LOG_CATEGORY_COUNT; i++)
+        inst->log_on[i] = log_is_debug[i] ? logging_on != 0 : 1;
     instance_reset(inst);
     return 1;
+}
+
+Status instance_set_debug_logging(Instance *inst, int on, size_t n, const char *const names[]) {
+    int next[LOG_CATEGORY_COUNT];
+    memcpy(next, inst->log_on, sizeof next);
+    if (n == 0) {
+        for (int i = 0; i < LOG_CATEGORY_COUNT; i++)
+            if (on || log_is_debug[i]) next[i] = on != 0;
+    } else if (!names) {
+        instance_error(inst, "setDebugLogging: %zu categories but no list", n);
+        return ST_ERROR;
+    }
+    for (size_t k = 0; k < n; k++) {
+        int found = -1;
+        for (int i = 0; i < LOG_CATEGORY_COUNT && names[k]; i++)
+            if (strcmp(names[k], log_names[i]) == 0) found = i;
+        if (found < 0) {
+            char known[128] = "";
+            for (int i = 0; i < LOG_CATEGORY_COUNT; i++)
+                snprintf(known + strlen(known), sizeof known - strlen(known), "%s%s",
+                         i ? ", " : "", log_names[i]);
+            instance_error(inst, "setDebugLogging: unknown log category \"%s\" (this FMU has %s)",
+                           names[k] ? names[k] : "(null)", known);
+            return ST_ERROR;
+        }
+        next[found] = on != 0;
+    }
+    memcpy(inst->log_on, next, sizeof next);
+    return ST_OK;
 }
 
 void instance_release(Instance *inst) {
@@ -72,20 +117,20 @@ Status instance_exit_init(Instance *inst) {
     const char *rule = "";
     const char *bad = model_invalid_parameter(&inst->p, inst->real[VR_SUBSTEP], &rule);
     if (bad) {
-        instance_logf(inst, ST_ERROR, "invalid parameter %s: must be %s", bad, rule);
+        instance_error(inst, "invalid parameter %s: must be %s", bad, rule);
         return ST_ERROR;
     }
     for (int i = 0; i < STATE_SIZE; i++) {
         const double v = inst->real[state_starts[i]];
         if (!isfinite(v)) {
-            instance_logf(inst, ST_ERROR, "invalid start value (value reference %u): not finite",
-                          state_starts[i]);
+            instance_error(inst, "invalid start value (value reference %u): not finite",
+                           state_starts[i]);
             return ST_ERROR;
         }
         inst->s.q[i] = v;
     }
     if (fabs(inst->s.q[0]) > inst->p.track_limit) {
-        instance_logf(inst, ST_ERROR, "invalid parameter x0: |x0| beyond track_limit");
+        instance_error(inst, "invalid parameter x0: |x0| beyond track_limit");
         return ST_ERROR;
     }
     inst->s.stop = 0;
@@ -96,26 +141,36 @@ Status instance_exit_init(Instance *inst) {
 
 Status instance_do_step(Instance *inst, double current_time, double step) {
     if (inst->mode != MODE_STEP) {
-        instance_logf(inst, ST_ERROR, "doStep called outside step mode");
+        instance_error(inst, "doStep called outside step mode");
         return ST_ERROR;
     }
     if (!(step > 0.0) || !isfinite(inst->real[VR_F])) {
-        instance_logf(inst, ST_ERROR, "doStep: step must be > 0 and F finite");
+        instance_error(inst, "doStep: step must be > 0 and F finite");
         return ST_ERROR;
     }
     /* The sub-step is an upper bound: the step is split into equal parts no longer than it. */
     const double parts = ceil(step / inst->real[VR_SUBSTEP] - 1e-9);
     if (!(parts <= 1e7)) {
-        instance_logf(inst, ST_ERROR, "doStep: %g s in sub-steps of %g s is over 1e7 sub-steps",
+        instance_error(inst, "doStep: %g s in sub-steps of %g s is over 1e7 sub-steps",
                       step, inst->real[VR_SUBSTEP]);
         return ST_ERROR;
     }
+    const int stop_before = inst->s.stop;
     model_advance(&inst->p, &inst->s, inst->real[VR_F], step, parts < 1.0 ? 1 : (int)parts);
     inst->real[VR_TIME] = current_time + step;
     publish_outputs(inst);
+    if (inst->s.stop != stop_before) {
+        if (inst->s.stop)
+            instance_log(inst, LOG_EVENTS, ST_OK,
+                         "the cart is at the %s end stop (x = %g m) at t = %g s",
+                         inst->s.stop > 0 ? "right" : "left", inst->s.q[0], current_time + step);
+        else
+            instance_log(inst, LOG_EVENTS, ST_OK, "the cart left the end stop by t = %g s",
+                         current_time + step);
+    }
     for (int i = 0; i < STATE_SIZE; i++) {
         if (!isfinite(inst->s.q[i])) {
-            instance_logf(inst, ST_ERROR, "state became non-finite at t=%g", current_time + step);
+            instance_error(inst, "state became non-finite at t=%g", current_time + step);
             inst->mode = MODE_TERMINATED;
             return ST_ERROR;
         }
@@ -124,7 +179,7 @@ Status instance_do_step(Instance *inst, double current_time, double step) {
 }
 
 static Status bad_vr(Instance *inst, unsigned vr, const char *what) {
-    instance_logf(inst, ST_ERROR, "%s: value reference %u is not accessible this way", what, vr);
+    instance_error(inst, "%s: value reference %u is not accessible this way", what, vr);
     return ST_ERROR;
 }
 
@@ -144,7 +199,7 @@ Status instance_set_real(Instance *inst, const unsigned vr[], size_t n, const do
             inst->real[vr[i]] = values[i];
         } else if (k == VK_REAL_PARAMETER) {
             if (inst->mode != MODE_INSTANTIATED && inst->mode != MODE_INIT) {
-                instance_logf(inst, ST_ERROR, "parameter (value reference %u) is fixed after "
+                instance_error(inst, "parameter (value reference %u) is fixed after "
                               "initialization; call reset first", vr[i]);
                 return ST_ERROR;
             }
@@ -165,12 +220,12 @@ Status instance_get_bool(Instance *inst, const unsigned vr[], size_t n, int valu
 }
 
 Status instance_unsupported(Instance *inst, const char *function) {
-    if (inst) instance_logf(inst, ST_ERROR, "%s is not supported by this FMU", function);
+    if (inst) instance_error(inst, "%s is not supported by this FMU", function);
     return ST_ERROR;
 }
 
 static Status state_error(Instance *inst, const char *what) {
-    if (inst) instance_logf(inst, ST_ERROR, "%s", what);
+    if (inst) instance_error(inst, "%s", what);
     return ST_ERROR;
 }
 

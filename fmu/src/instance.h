@@ -16,12 +16,14 @@
 typedef enum { ST_OK = 0, ST_WARNING = 1, ST_ERROR = 3 } Status;
 typedef enum { MODE_INSTANTIATED, MODE_INIT, MODE_STEP, MODE_TERMINATED } Mode;
 
-/* Logger supplied by the glue: level is a Status, message already formatted. */
+/* Logger supplied by the glue: level is a Status, message already formatted (plain text: a
+ * glue whose logger takes a format, as FMI 2's does, escapes it). */
 typedef void (*LogFunction)(void *env, const char *instance_name, Status level,
                             const char *category, const char *message);
 
 typedef struct {
     double real[VR_COUNT]; /* FMI-visible Float64 values, indexed by value reference */
+    int log_on[LOG_CATEGORY_COUNT]; /* which categories reach the logger (not FMU state) */
     Params p;              /* copied from real[] when initialization ends */
     PlantState s;
     Mode mode;
@@ -30,10 +32,16 @@ typedef struct {
     void *log_env;
 } Instance;
 
-/* Initializes an instance in caller-owned memory (the glue embeds it); 0 on failure. */
-int instance_init(Instance *inst, const char *name, LogFunction log, void *log_env);
+/* Initializes an instance in caller-owned memory (the glue embeds it); 0 on failure.
+ * logging_on switches the debug log categories; errors are logged either way. */
+int instance_init(Instance *inst, const char *name, int logging_on, LogFunction log,
+                  void *log_env);
 void instance_release(Instance *inst);
-void instance_reset(Instance *inst);
+void instance_reset(Instance *inst); /* keeps the log settings */
+/* setDebugLogging of both FMI versions. n = 0: on switches every category on, off switches the
+ * debug ones off (errors stay on). n > 0: the named categories go on or off; an unknown or NULL
+ * name is an error and changes nothing. */
+Status instance_set_debug_logging(Instance *inst, int on, size_t n, const char *const names[]);
 Status instance_enter_init(Instance *inst, double start_time);
 Status instance_exit_init(Instance *inst);
 Status instance_do_step(Instance *inst, double current_time, double step);
@@ -55,6 +63,15 @@ Status instance_serialize(Instance *inst, const void *state, unsigned char bytes
 Status instance_deserialize(Instance *inst, const unsigned char bytes[], size_t size,
                             void **state);
 
-void instance_logf(Instance *inst, Status level, const char *fmt, ...);
+#ifdef __GNUC__
+#define DIP_PRINTF(f, a) __attribute__((format(printf, f, a)))
+#else
+#define DIP_PRINTF(f, a)
+#endif
+/* A printf-formatted message in a category, if that category is on. */
+void instance_log(Instance *inst, LogCategory category, Status level, const char *fmt, ...)
+    DIP_PRINTF(4, 5);
+/* An error message (category logStatusError, status Error). */
+void instance_error(Instance *inst, const char *fmt, ...) DIP_PRINTF(2, 3);
 
 #endif
