@@ -25,7 +25,7 @@ from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
 
 from cosim import fmu_build
-from cosim.fmu_variables import BY_NAME, LOG_CATEGORIES, VARIABLES
+from cosim.fmu_variables import BY_NAME, LOG_CATEGORIES, OUTPUT_NAMES, VARIABLES
 from cosim.plant import Plant
 from rig.errors import ConfigError, PlantError
 from rig.plant_params import PlantParams, parameter_names
@@ -201,6 +201,7 @@ def test_fmu_state_restore_and_reset_reproduce_a_trajectory(plant: Plant) -> Non
         plant.step(1.0)
     fmu = plant.fmu
     snap = fmu.getFMUState() if plant.fmi_version == 3 else fmu.getFMUstate()
+    snap_s = plant.time_ns * 1e-9
     for _ in range(100):
         plant.step(-2.0)
     first = plant.state()
@@ -208,10 +209,13 @@ def test_fmu_state_restore_and_reset_reproduce_a_trajectory(plant: Plant) -> Non
         fmu.setFMUstate(fmu.deSerializeFMUstate(fmu.serializeFMUstate(snap)))
     else:
         fmu.setFMUState(fmu.deserializeFMUState(fmu.serializeFMUState(snap)))
-    for _ in range(100):
+    # the restored state carries its time (0.1 s); the wrapper's clock (0.2 s) is not FMU state
+    with pytest.raises(PlantError, match="not the FMU's time"):
         plant.step(-2.0)
-    # the wrapper's step counter is not FMU state; only the physics is compared
-    assert plant.state() == first
+    for k in range(100):  # so step from the state's own time, below the wrapper
+        set_real(fmu, [BY_NAME["F"].vr], [-2.0])
+        do_step(fmu, snap_s + k * 1e-3, 1e-3)
+    assert tuple(get_real(fmu, [BY_NAME[n].vr for n in OUTPUT_NAMES])) == first
     plant.start(PlantParams(), x0)  # reset path: same episode again, bit for bit
     for _ in range(100):
         plant.step(1.0)
@@ -430,3 +434,26 @@ def test_plant_reports_fmu_messages_with_their_percent_signs(plant: Plant) -> No
     with pytest.raises(FMICallException):
         plant.fmu.setDebugLogging(True, ["100%"])
     assert plant.messages()[-1].startswith('setDebugLogging: unknown log category "100%" (')
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_do_step_refuses_a_time_that_is_not_the_fmus(fmu_paths, version: int) -> None:
+    """Tolerance: 1e-9 * max(1 s, |t|), i.e. 1 ns up to 1 s, relative 1e-9 beyond."""
+    outputs = [BY_NAME[n].vr for n in OUTPUT_NAMES]
+    with raw_instance(fmu_paths[version]) as (fmu, log):
+        initialize(fmu, theta1_0=0.1)
+        do_step(fmu, 0.0, 1e-3)
+        after_one = get_real(fmu, outputs)
+        for t in (0.0, 2e-3, 1e-3 - 2e-9, 1e-3 + 2e-9, math.nan):  # repeated, skipped, off
+            with pytest.raises(FMICallException) as info:
+                do_step(fmu, t, 1e-3)
+            assert info.value.status == 3
+            assert "is not the FMU's time 0.001 s" in _errors(log)[-1]
+            assert get_real(fmu, outputs) == after_one  # refused: nothing moved
+        do_step(fmu, 1e-3 + 5e-10, 1e-3)  # within 1 ns
+        assert get_real(fmu, [BY_NAME["time"].vr])[0] == pytest.approx(2e-3, abs=1e-9)
+        fmu.reset()
+        initialize(fmu, start_time=1e4)  # at 10^4 s the tolerance is 10 us
+        do_step(fmu, 1e4 + 5e-6, 1e-3)
+        with pytest.raises(FMICallException):
+            do_step(fmu, 1e4 + 1e-3 + 2e-5, 1e-3)

@@ -17,6 +17,11 @@ static const int log_is_debug[LOG_CATEGORY_COUNT] = LOG_CATEGORY_IS_DEBUG;
 typedef char state_size_matches[STATE_SIZE == sizeof(((PlantState *)0)->q) / sizeof(double)
                                  ? 1 : -1];
 
+/* doStep's currentCommunicationPoint must be the instance's time t to within
+ * TIME_TOLERANCE * max(1 s, |t|): 1 ns up to 1 s, relative 1e-9 beyond (a master that adds its
+ * steps in floating point stays far inside; one that skips or repeats a step does not). */
+#define TIME_TOLERANCE 1e-9
+
 static VariableKind kind_of(unsigned vr) { return vr < VR_COUNT ? kinds[vr] : VK_NONE; }
 
 static void publish_outputs(Instance *inst) {
@@ -142,6 +147,12 @@ Status instance_exit_init(Instance *inst) {
 Status instance_do_step(Instance *inst, double current_time, double step) {
     if (inst->mode != MODE_STEP) {
         instance_error(inst, "doStep called outside step mode");
+        return ST_ERROR;
+    }
+    const double now = inst->real[VR_TIME];
+    if (!(fabs(current_time - now) <= TIME_TOLERANCE * fmax(1.0, fabs(now)))) {
+        instance_error(inst, "doStep: currentCommunicationPoint %.17g s is not the FMU's time "
+                       "%.17g s", current_time, now);
         return ST_ERROR;
     }
     if (!(step > 0.0) || !isfinite(inst->real[VR_F])) {

@@ -43,6 +43,7 @@ void instance_reset(Instance *inst); /* keeps the log settings */
  * name is an error and changes nothing. */
 Status instance_set_debug_logging(Instance *inst, int on, size_t n, const char *const names[]);
 Status instance_enter_init(Instance *inst, double start_time);
+/* current_time must be the instance's time (see TIME_TOLERANCE in instance.c). */
 Status instance_exit_init(Instance *inst);
 Status instance_do_step(Instance *inst, double current_time, double step);
 Status instance_get_real(Instance *inst, const unsigned vr[], size_t n, double values[]);
