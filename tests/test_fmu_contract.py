@@ -234,7 +234,7 @@ def test_end_stop_holds_the_cart_and_reports_it(plant: Plant) -> None:
             hit = k
     assert hit is not None
     x, *_ = plant.state()
-    assert x == pytest.approx(0.3, abs=1e-12) and plant.at_limit()
+    assert x == 0.3 and plant.at_limit()  # exactly: the stop sets x and holds it (measured)
     assert all(math.isfinite(v) for v in plant.state())
     for _ in range(100):  # pull back: the stop releases
         plant.step(-30.0)
@@ -243,10 +243,20 @@ def test_end_stop_holds_the_cart_and_reports_it(plant: Plant) -> None:
 
 @pytest.mark.parametrize("version", [2, 3])
 def test_fmpy_simulate_runs_the_fmu(fmu_paths, version: int) -> None:
+    """fmpy's own master (its times, its calls) gives the trajectory the rig's wrapper does."""
     result = simulate_fmu(str(fmu_paths[version]), stop_time=1.0, output_interval=1e-3,
                           start_values={"theta1_0": 0.05}, output=["x", "theta1", "at_limit"])
-    assert len(result) == 1001
-    assert result["theta1"][-1] > 0.5  # it fell
+    with Plant(fmu_paths[version]) as plant:
+        plant.start(PlantParams(), (0.0, 0.05, 0.0, 0.0, 0.0, 0.0))
+        theta1 = [plant.state()[1]]
+        for _ in range(1000):
+            plant.step(0.0)
+            theta1.append(plant.state()[1])
+    assert np.array_equal(result["time"], np.arange(1001) * 1e-3)
+    # fmpy steps by differences of its grid times (1e-3 s give or take an ulp): measured
+    # 1.3e-15 rad apart after 1 s of falling
+    assert np.max(np.abs(result["theta1"] - theta1)) < 1e-13
+    assert theta1[-1] > 0.5  # it fell
 
 
 @pytest.mark.skipif(shutil.which("cmake") is None, reason="fmpy compile needs cmake")
@@ -266,7 +276,8 @@ def test_sources_in_the_fmu_rebuild_with_fmpy_compile(fmu_paths, tmp_path: Path,
         reference.start(PlantParams(), (0.0, 0.05, 0.0, 0.0, 0.0, 0.0))
         for _ in range(200):
             reference.step(0.0)
-        assert result["theta1"][-1] == pytest.approx(reference.state()[1], abs=1e-12)
+        # other compiler flags (cmake's): measured 2.8e-17 rad apart after 0.2 s
+        assert result["theta1"][-1] == pytest.approx(reference.state()[1], abs=1e-15)
 
 
 def test_build_is_reproducible_and_only_reads_the_sources(tmp_path: Path) -> None:

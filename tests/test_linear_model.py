@@ -48,11 +48,16 @@ def test_fmu_jacobian_matches_the_analytic_linearization(fmu_paths) -> None:
     with Plant(fmu_paths[2]) as plant:
         A_fd, B_fd = fmu_jacobian(plant, FRICTION)
     model = LinearModel.upright(FRICTION)
-    scale_a = np.abs(model.A).max()
-    assert np.allclose(A_fd, model.A, rtol=1e-5, atol=1e-5 * scale_a)
-    assert np.allclose(B_fd, model.B, rtol=1e-5, atol=1e-5 * np.abs(model.B).max())
+    # Measured (central differences, eps = 1e-6, over one 1 ms step): A within 3.0e-12 of its
+    # largest entry and 9.3e-12 relative on its nonzero entries; B within 2.7e-13 of its
+    # largest entry and 1.4e-12 relative. The bounds leave a 10x margin or more.
+    scale_a, scale_b = np.abs(model.A).max(), np.abs(model.B).max()
+    assert np.max(np.abs(A_fd - model.A)) < 1e-10 * scale_a
+    assert np.max(np.abs(B_fd - model.B)) < 1e-11 * scale_b
     nonzero = np.abs(model.A) > 1e-9
-    assert np.max(np.abs(A_fd[nonzero] / model.A[nonzero] - 1)) < 1e-5
+    assert np.max(np.abs(A_fd[nonzero] / model.A[nonzero] - 1)) < 1e-10
+    nonzero_b = np.abs(model.B) > 1e-9
+    assert np.max(np.abs(B_fd[nonzero_b] / model.B[nonzero_b] - 1)) < 2e-11
 
 
 def test_open_loop_eigenvalues_of_the_default_plant() -> None:
