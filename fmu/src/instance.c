@@ -5,54 +5,90 @@
 #include <string.h>
 #include "instance.h"
 
-/* What each value reference is, for access checks. */
-typedef enum { K_NONE = 0, K_INPUT, K_OUTPUT, K_PARAM, K_TIME, K_BOOL } Kind;
+/* Everything about the variables comes from the generated fmu_variables.h (the table in
+ * cosim/fmu_variables.py): what each value reference is, and its start value. */
+static const VariableKind kinds[VR_COUNT] = VARIABLE_KINDS;
+static const double starts[VR_COUNT] = VARIABLE_STARTS;
+static const unsigned state_outputs[STATE_SIZE] = STATE_OUTPUTS;
+static const unsigned state_starts[STATE_SIZE] = STATE_STARTS;
+static const char *const log_names[LOG_CATEGORY_COUNT] = LOG_CATEGORY_NAMES;
+static const int log_is_debug[LOG_CATEGORY_COUNT] = LOG_CATEGORY_IS_DEBUG;
+/* the table's state and model.h's must have the same length */
+typedef char state_size_matches[STATE_SIZE == sizeof(((PlantState *)0)->q) / sizeof(double)
+                                 ? 1 : -1];
 
-static Kind kind_of(unsigned vr) {
-    if (vr == VR_F) return K_INPUT;
-    if (vr >= VR_X && vr <= VR_DTHETA2) return K_OUTPUT;
-    if (vr >= VR_MC && vr <= VR_SUBSTEP) return K_PARAM;
-    if (vr >= VR_X0 && vr <= VR_DTHETA2_0) return K_PARAM;
-    if (vr == VR_AT_LIMIT) return K_BOOL;
-    if (vr == VR_TIME) return K_TIME;
-    return K_NONE;
-}
+/* doStep's currentCommunicationPoint must be the instance's time t to within
+ * TIME_TOLERANCE * max(1 s, |t|): 1 ns up to 1 s, relative 1e-9 beyond (a master that adds its
+ * steps in floating point stays far inside; one that skips or repeats a step does not). */
+#define TIME_TOLERANCE 1e-9
 
-/* Defaults: Bogdanov (2004) lab set, uniform rods (l = L/2, J = m L^2 / 12); the same numbers
- * are the start values in the model descriptions (checked by a test). */
-static void set_defaults(double *r) {
-    memset(r, 0, VR_COUNT * sizeof r[0]);
-    r[VR_MC] = 1.5; r[VR_M1] = 0.5; r[VR_M2] = 0.75;
-    r[VR_L1] = 0.5; r[VR_L2] = 0.75;
-    r[VR_LC1] = 0.25; r[VR_LC2] = 0.375;
-    r[VR_J1] = 0.5 * 0.5 * 0.5 / 12.0; r[VR_J2] = 0.75 * 0.75 * 0.75 / 12.0;
-    r[VR_G] = 9.81;
-    r[VR_TRACK_LIMIT] = 1.0;
-    r[VR_SUBSTEP] = 2.5e-4;
-}
+static VariableKind kind_of(unsigned vr) { return vr < VR_COUNT ? kinds[vr] : VK_NONE; }
 
 static void publish_outputs(Instance *inst) {
-    for (int i = 0; i < 6; i++) inst->real[VR_X + i] = inst->s.q[i];
+    for (int i = 0; i < STATE_SIZE; i++) inst->real[state_outputs[i]] = inst->s.q[i];
 }
 
-void instance_logf(Instance *inst, Status level, const char *fmt, ...) {
-    if (!inst->log) return;
+static void vlog(Instance *inst, LogCategory category, Status level, const char *fmt, va_list ap) {
+    if (!inst->log || !inst->log_on[category]) return;
     char buf[512];
+    vsnprintf(buf, sizeof buf, fmt, ap);
+    inst->log(inst->log_env, inst->name, level, log_names[category], buf);
+}
+
+void instance_log(Instance *inst, LogCategory category, Status level, const char *fmt, ...) {
     va_list ap;
     va_start(ap, fmt);
-    vsnprintf(buf, sizeof buf, fmt, ap);
+    vlog(inst, category, level, fmt, ap);
     va_end(ap);
-    inst->log(inst->log_env, inst->name, level, level == ST_ERROR ? "logStatusError" : "logAll", buf);
 }
 
-int instance_init(Instance *inst, const char *name, LogFunction log, void *log_env) {
+void instance_error(Instance *inst, const char *fmt, ...) {
+    va_list ap;
+    va_start(ap, fmt);
+    vlog(inst, LOG_STATUS_ERROR, ST_ERROR, fmt, ap);
+    va_end(ap);
+}
+
+int instance_init(Instance *inst, const char *name, int logging_on, LogFunction log,
+                  void *log_env) {
     memset(inst, 0, sizeof *inst);
     inst->name = strdup(name ? name : "plant");
     if (!inst->name) return 0;
     inst->log = log;
     inst->log_env = log_env;
+    for (int i = 0; i < LOG_CATEGORY_COUNT; i++)
+        inst->log_on[i] = log_is_debug[i] ? logging_on != 0 : 1;
     instance_reset(inst);
     return 1;
+}
+
+Status instance_set_debug_logging(Instance *inst, int on, size_t n, const char *const names[]) {
+    int next[LOG_CATEGORY_COUNT];
+    memcpy(next, inst->log_on, sizeof next);
+    if (n == 0) {
+        for (int i = 0; i < LOG_CATEGORY_COUNT; i++)
+            if (on || log_is_debug[i]) next[i] = on != 0;
+    } else if (!names) {
+        instance_error(inst, "setDebugLogging: %zu categories but no list", n);
+        return ST_ERROR;
+    }
+    for (size_t k = 0; k < n; k++) {
+        int found = -1;
+        for (int i = 0; i < LOG_CATEGORY_COUNT && names[k]; i++)
+            if (strcmp(names[k], log_names[i]) == 0) found = i;
+        if (found < 0) {
+            char known[128] = "";
+            for (int i = 0; i < LOG_CATEGORY_COUNT; i++)
+                snprintf(known + strlen(known), sizeof known - strlen(known), "%s%s",
+                         i ? ", " : "", log_names[i]);
+            instance_error(inst, "setDebugLogging: unknown log category \"%s\" (this FMU has %s)",
+                           names[k] ? names[k] : "(null)", known);
+            return ST_ERROR;
+        }
+        next[found] = on != 0;
+    }
+    memcpy(inst->log_on, next, sizeof next);
+    return ST_OK;
 }
 
 void instance_release(Instance *inst) {
@@ -61,7 +97,7 @@ void instance_release(Instance *inst) {
 }
 
 void instance_reset(Instance *inst) {
-    set_defaults(inst->real);
+    memcpy(inst->real, starts, sizeof starts);
     memset(&inst->s, 0, sizeof inst->s);
     inst->mode = MODE_INSTANTIATED;
 }
@@ -86,20 +122,20 @@ Status instance_exit_init(Instance *inst) {
     const char *rule = "";
     const char *bad = model_invalid_parameter(&inst->p, inst->real[VR_SUBSTEP], &rule);
     if (bad) {
-        instance_logf(inst, ST_ERROR, "invalid parameter %s: must be %s", bad, rule);
+        instance_error(inst, "invalid parameter %s: must be %s", bad, rule);
         return ST_ERROR;
     }
-    for (int i = 0; i < 6; i++) {
-        const double v = inst->real[VR_X0 + i];
+    for (int i = 0; i < STATE_SIZE; i++) {
+        const double v = inst->real[state_starts[i]];
         if (!isfinite(v)) {
-            instance_logf(inst, ST_ERROR, "invalid start value (value reference %d): not finite",
-                          VR_X0 + i);
+            instance_error(inst, "invalid start value (value reference %u): not finite",
+                           state_starts[i]);
             return ST_ERROR;
         }
         inst->s.q[i] = v;
     }
     if (fabs(inst->s.q[0]) > inst->p.track_limit) {
-        instance_logf(inst, ST_ERROR, "invalid parameter x0: |x0| beyond track_limit");
+        instance_error(inst, "invalid parameter x0: |x0| beyond track_limit");
         return ST_ERROR;
     }
     inst->s.stop = 0;
@@ -110,26 +146,42 @@ Status instance_exit_init(Instance *inst) {
 
 Status instance_do_step(Instance *inst, double current_time, double step) {
     if (inst->mode != MODE_STEP) {
-        instance_logf(inst, ST_ERROR, "doStep called outside step mode");
+        instance_error(inst, "doStep called outside step mode");
+        return ST_ERROR;
+    }
+    const double now = inst->real[VR_TIME];
+    if (!(fabs(current_time - now) <= TIME_TOLERANCE * fmax(1.0, fabs(now)))) {
+        instance_error(inst, "doStep: currentCommunicationPoint %.17g s is not the FMU's time "
+                       "%.17g s", current_time, now);
         return ST_ERROR;
     }
     if (!(step > 0.0) || !isfinite(inst->real[VR_F])) {
-        instance_logf(inst, ST_ERROR, "doStep: step must be > 0 and F finite");
+        instance_error(inst, "doStep: step must be > 0 and F finite");
         return ST_ERROR;
     }
     /* The sub-step is an upper bound: the step is split into equal parts no longer than it. */
     const double parts = ceil(step / inst->real[VR_SUBSTEP] - 1e-9);
     if (!(parts <= 1e7)) {
-        instance_logf(inst, ST_ERROR, "doStep: %g s in sub-steps of %g s is over 1e7 sub-steps",
+        instance_error(inst, "doStep: %g s in sub-steps of %g s is over 1e7 sub-steps",
                       step, inst->real[VR_SUBSTEP]);
         return ST_ERROR;
     }
+    const int stop_before = inst->s.stop;
     model_advance(&inst->p, &inst->s, inst->real[VR_F], step, parts < 1.0 ? 1 : (int)parts);
     inst->real[VR_TIME] = current_time + step;
     publish_outputs(inst);
-    for (int i = 0; i < 6; i++) {
+    if (inst->s.stop != stop_before) {
+        if (inst->s.stop)
+            instance_log(inst, LOG_EVENTS, ST_OK,
+                         "the cart is at the %s end stop (x = %g m) at t = %g s",
+                         inst->s.stop > 0 ? "right" : "left", inst->s.q[0], current_time + step);
+        else
+            instance_log(inst, LOG_EVENTS, ST_OK, "the cart left the end stop by t = %g s",
+                         current_time + step);
+    }
+    for (int i = 0; i < STATE_SIZE; i++) {
         if (!isfinite(inst->s.q[i])) {
-            instance_logf(inst, ST_ERROR, "state became non-finite at t=%g", current_time + step);
+            instance_error(inst, "state became non-finite at t=%g", current_time + step);
             inst->mode = MODE_TERMINATED;
             return ST_ERROR;
         }
@@ -138,14 +190,14 @@ Status instance_do_step(Instance *inst, double current_time, double step) {
 }
 
 static Status bad_vr(Instance *inst, unsigned vr, const char *what) {
-    instance_logf(inst, ST_ERROR, "%s: value reference %u is not accessible this way", what, vr);
+    instance_error(inst, "%s: value reference %u is not accessible this way", what, vr);
     return ST_ERROR;
 }
 
 Status instance_get_real(Instance *inst, const unsigned vr[], size_t n, double values[]) {
     for (size_t i = 0; i < n; i++) {
-        const Kind k = vr[i] < VR_COUNT ? kind_of(vr[i]) : K_NONE;
-        if (k == K_NONE || k == K_BOOL) return bad_vr(inst, vr[i], "get Float64");
+        const VariableKind k = kind_of(vr[i]);
+        if (k == VK_NONE || k == VK_BOOLEAN_OUTPUT) return bad_vr(inst, vr[i], "get Float64");
         values[i] = inst->real[vr[i]];
     }
     return ST_OK;
@@ -153,12 +205,12 @@ Status instance_get_real(Instance *inst, const unsigned vr[], size_t n, double v
 
 Status instance_set_real(Instance *inst, const unsigned vr[], size_t n, const double values[]) {
     for (size_t i = 0; i < n; i++) {
-        const Kind k = vr[i] < VR_COUNT ? kind_of(vr[i]) : K_NONE;
-        if (k == K_INPUT) {
+        const VariableKind k = kind_of(vr[i]);
+        if (k == VK_REAL_INPUT) {
             inst->real[vr[i]] = values[i];
-        } else if (k == K_PARAM) {
+        } else if (k == VK_REAL_PARAMETER) {
             if (inst->mode != MODE_INSTANTIATED && inst->mode != MODE_INIT) {
-                instance_logf(inst, ST_ERROR, "parameter (value reference %u) is fixed after "
+                instance_error(inst, "parameter (value reference %u) is fixed after "
                               "initialization; call reset first", vr[i]);
                 return ST_ERROR;
             }
@@ -172,19 +224,19 @@ Status instance_set_real(Instance *inst, const unsigned vr[], size_t n, const do
 
 Status instance_get_bool(Instance *inst, const unsigned vr[], size_t n, int values[]) {
     for (size_t i = 0; i < n; i++) {
-        if (vr[i] != VR_AT_LIMIT) return bad_vr(inst, vr[i], "get Boolean");
+        if (vr[i] != VR_AT_LIMIT) return bad_vr(inst, vr[i], "get Boolean"); /* the only one */
         values[i] = inst->s.stop != 0;
     }
     return ST_OK;
 }
 
 Status instance_unsupported(Instance *inst, const char *function) {
-    if (inst) instance_logf(inst, ST_ERROR, "%s is not supported by this FMU", function);
+    if (inst) instance_error(inst, "%s is not supported by this FMU", function);
     return ST_ERROR;
 }
 
 static Status state_error(Instance *inst, const char *what) {
-    if (inst) instance_logf(inst, ST_ERROR, "%s", what);
+    if (inst) instance_error(inst, "%s", what);
     return ST_ERROR;
 }
 
