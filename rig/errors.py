@@ -14,7 +14,21 @@ class PlantError(RigError, RuntimeError):
 
 
 class ProtocolError(RigError, ValueError):
-    """A CAN frame does not fit the rig's protocol (unknown ID, wrong length)."""
+    """A CAN frame does not fit the rig's protocol (unknown ID, wrong length).
+
+    ``reason`` is a short, stable name for counting rejected frames by cause.
+    """
+
+    reason: str = "invalid"
+
+
+class FrameLengthError(ProtocolError):
+    """A frame has fewer or more data bytes than its mapping (CiA 301 EMCY 0x8210 / 0x8220)."""
+
+    def __init__(self, message: str, *, expected: int, got: int) -> None:
+        super().__init__(message)
+        self.expected, self.got = expected, got
+        self.reason = "too short" if got < expected else "too long"
 
 
 class BusError(RigError, OSError):

@@ -46,6 +46,12 @@ class RigConfig:
     encoder_noise_counts: float = 0.0  # std dev of added sensor noise, counts (seeded)
     heartbeat_period_ns: int = 100_000_000
     heartbeat_timeout_ns: int = 250_000_000  # drive quick-stops without controller heartbeat
+    # Supervision, in control periods: the drive quick-stops when no RPDO / SYNC came for
+    # this many periods; the controller when no complete feedback set came for this many.
+    rpdo_timeout_periods: int = 3
+    sync_timeout_periods: int = 3
+    feedback_timeout_periods: int = 2
+    faults: tuple[str, ...] = ()  # fault manipulator specs (rig.bus.faults), e.g. "drop:p=0.1"
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -53,6 +59,10 @@ class RigConfig:
                      "heartbeat_timeout_ns"):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
+        object.__setattr__(self, "faults", tuple(self.faults))  # JSON gives a list back
+        for name in ("rpdo_timeout_periods", "sync_timeout_periods", "feedback_timeout_periods"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
         for name in ("command_delay_ns", "feedback_delay_ns", "latency_jitter_ns"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must not be negative, got {getattr(self, name)}")

@@ -9,18 +9,21 @@ arrives and quantized to whole counts as the real sensor would be.
 from __future__ import annotations
 
 import random
+from collections import Counter
 from typing import Protocol
 
 from rig.bus.frames import Frame
 from rig.bus.node import Node
-from rig.canopen.cia402 import PowerStateMachine
+from rig.canopen.cia402 import PowerStateMachine, State
 from rig.canopen.protocol import (
+    EMCY_BASE,
     HEARTBEAT_BASE,
     CobId,
     EmcyCode,
     NmtCommand,
     NmtState,
     NodeId,
+    decode_heartbeat,
     decode_nmt,
     decode_rpdo1,
     encode_drive_tpdo1,
@@ -30,6 +33,8 @@ from rig.canopen.protocol import (
     encode_heartbeat,
     error_register_for,
 )
+from rig.canopen.supervision import Watchdog
+from rig.errors import FrameLengthError, ProtocolError
 from rig.rig_config import RigConfig
 
 _SYNC, _NMT, _RPDO1 = int(CobId.SYNC), int(CobId.NMT), int(CobId.DRIVE_RPDO1)
@@ -60,6 +65,7 @@ class _CanOpenDevice(Node):
         self.rig = rig
         self.nmt_state = NmtState.PRE_OPERATIONAL
         self._hb = Frame(HEARTBEAT_BASE + self.node_id, b"")
+        self.emcy_sent: dict[int, int] = {}
 
     def start(self, now_ns: int) -> None:
         self.port.send(self._hb._replace(data=encode_heartbeat(NmtState.BOOT_UP)))
@@ -75,6 +81,24 @@ class _CanOpenDevice(Node):
         if state is not None:
             self.nmt_state = state
         self.port.send(self._hb._replace(data=encode_heartbeat(self.nmt_state)))
+
+    def send_emcy(self, code: int) -> None:
+        """Send an EMCY (not in NMT Stopped, where CiA 301 allows only NMT and heartbeat)."""
+        if self.nmt_state != NmtState.STOPPED:
+            self.emcy_sent[code] = self.emcy_sent.get(code, 0) + 1
+            self.port.send(Frame(EMCY_BASE + self.node_id,
+                                 encode_emcy(code, error_register_for(code))))
+
+    def on_rejected(self, frame: Frame, reason: str, error: ProtocolError | None,
+                    now_ns: int) -> None:
+        # CiA 301: a PDO of the wrong length -> EMCY 0x8210 / 0x8220, a SYNC -> 0x8240
+        if not isinstance(error, FrameLengthError) or frame.is_extended:
+            return
+        if frame.can_id == _SYNC:
+            self.send_emcy(EmcyCode.SYNC_LENGTH)
+        elif frame.can_id == _RPDO1 and self.node_id == NodeId.DRIVE:
+            self.send_emcy(EmcyCode.PDO_LENGTH if error.got < error.expected
+                           else EmcyCode.PDO_LENGTH_EXCEEDED)
 
     def handle_nmt(self, data: bytes) -> None:
         command, target = decode_nmt(data)
@@ -105,42 +129,76 @@ class SimulatedDrive(_CanOpenDevice):
         self._saturate, self._to_force = s.saturate_torque_permille, s.torque_permille_to_force
         self._torque = 0  # torque actual, per mille
         self._latched: int | None = None  # target waiting for the next SYNC (apply_at_sync)
-        self._last_controller_hb: int | None = None
         self.commands = 0
         self.heartbeat_lost = False
+        # Consumers (rig.canopen.supervision), checked every control period by "watchdog".
+        period = rig.control_period_ns
+        self._hb_watch = Watchdog(rig.heartbeat_timeout_ns)
+        self._rpdo_watch = Watchdog(rig.rpdo_timeout_periods * period)
+        self._sync_watch = Watchdog(rig.sync_timeout_periods * period)
+        self._limited = False  # the last target torque was cut at 0x6072
+        #: RPDO1 payloads the drive applied (checked against what the controller sent).
+        self.applied: Counter[bytes] = Counter()
+        self.safe_stops: list[dict[str, object]] = []
 
     def start(self, now_ns: int) -> None:
         super().start(now_ns)
-        self.port.arm_timer(now_ns + self.rig.heartbeat_timeout_ns, "watchdog")
+        self.port.arm_timer(now_ns + self.rig.control_period_ns, "watchdog")
 
     def on_frame(self, frame: Frame, now_ns: int) -> None:
         cid = frame.can_id
         if cid == _SYNC:
+            if frame.data:
+                raise FrameLengthError(f"SYNC with {len(frame.data)} data bytes",
+                                       expected=0, got=len(frame.data))
             if self.nmt_state != NmtState.OPERATIONAL:
                 return
+            self._sync_watch.seen(now_ns)
             if self._latched is not None:
                 self._apply(self._latched)
                 self._latched = None
             x, _, _, dx, _, _ = self.plant.plant_state()
-            self.power.internal_limit_active = self.plant.at_limit()
+            self.power.internal_limit_active = self._limited or self.plant.at_limit()
             send = self.port.send
             send(Frame(_DRIVE_TPDO1, encode_drive_tpdo1(self.power.statusword, self._to_inc(x))))
             send(Frame(_DRIVE_TPDO2, encode_drive_tpdo2(self._to_inc_s(dx), self._torque)))
         elif cid == _RPDO1:
+            if self.nmt_state != NmtState.OPERATIONAL:  # CiA 301: no PDOs outside Operational
+                self.reject(frame, "PDO outside Operational", now_ns)
+                return
             controlword, target = decode_rpdo1(frame.data)
             self.commands += 1
-            self.power.apply_controlword(controlword)
-            if self.rig.apply_at_sync:
+            self.applied[frame.data] += 1
+            self._rpdo_watch.seen(now_ns)
+            power = self.power
+            power.apply_controlword(controlword)
+            if power.quick_stop_active:  # torque off at once: the "ramp" is complete
+                self._apply(0)
+                power.quick_stop_complete()
+            elif self.rig.apply_at_sync:
                 self._latched = target
             else:
                 self._apply(target)
         elif cid == _CONTROLLER_HB:
-            self._last_controller_hb = now_ns
+            decode_heartbeat(frame.data)
+            if self._hb_watch.seen(now_ns):
+                self.port.event(self.name, "recovered", {"lost": "controller heartbeat"})
         else:
+            before = self.nmt_state
             self.handle_nmt(frame.data)
+            if before == NmtState.OPERATIONAL and self.nmt_state != NmtState.OPERATIONAL:
+                # 0x6007 abort connection option 3: quick stop; EMCY where NMT allows it
+                self._rpdo_watch.disarm()
+                self._sync_watch.disarm()
+                self._safe_stop(f"NMT {self.nmt_state.name}", EmcyCode.COMMUNICATION, now_ns,
+                                now_ns)
 
     def _apply(self, target_permille: int) -> None:
-        torque = self._saturate(target_permille) if self.power.torque_enabled else 0
+        if self.power.torque_enabled:
+            torque = self._saturate(target_permille)
+            self._limited = torque != target_permille
+        else:
+            torque = 0
         if torque != self._torque:
             self._torque = torque
             self.plant.set_force(self._to_force(torque))
@@ -149,21 +207,42 @@ class SimulatedDrive(_CanOpenDevice):
         if tag != "watchdog":
             super().on_timer(tag, now_ns)
             return
-        last = self._last_controller_hb
-        if last is None or now_ns - last >= self.rig.heartbeat_timeout_ns:
-            if not self.heartbeat_lost and self.power.torque_enabled:
-                self.heartbeat_lost = True  # the controller is gone: stop pushing the cart
-                code = EmcyCode.HEARTBEAT
-                self.port.send(Frame(int(CobId.DRIVE_EMCY),
-                                     encode_emcy(code, error_register_for(code))))
-                self.power.quick_stop()
-                self._apply(0)
-                self.power.quick_stop_complete()
-        self.port.arm_timer(now_ns + self.rig.heartbeat_timeout_ns // 5, "watchdog")
+        for watch, what, code in ((self._hb_watch, "controller heartbeat", EmcyCode.HEARTBEAT),
+                                  (self._rpdo_watch, "RPDO1", EmcyCode.RPDO_TIMEOUT),
+                                  (self._sync_watch, "SYNC", EmcyCode.COMMUNICATION)):
+            if watch.expired(now_ns):
+                if watch is self._hb_watch:
+                    self.heartbeat_lost = True
+                since = watch.lost_since_ns if watch.lost_since_ns is not None else now_ns
+                self._safe_stop(f"{what} lost", code, since, now_ns)
+        self.port.arm_timer(now_ns + self.rig.control_period_ns, "watchdog")
+
+    def _safe_stop(self, cause: str, code: int, since_ns: int, now_ns: int) -> None:
+        """Take the torque off (quick stop) and send EMCY ``code``, if the torque was on.
+
+        ``since_ns`` is when the cause began (the last message seen before a loss), ns.
+        """
+        was = self.power.state
+        acted = was in (State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE)
+        if acted:
+            self.send_emcy(code)
+            self.power.quick_stop()
+            self._apply(0)
+            self.power.quick_stop_complete()
+        periods = (now_ns - since_ns) / self.rig.control_period_ns
+        record: dict[str, object] = {"cause": cause, "t_ns": now_ns, "since_ns": since_ns,
+                                     "periods": periods, "torque_off": acted,
+                                     "emcy": f"0x{code:04X}" if acted else ""}
+        self.safe_stops.append(record)
+        self.port.event(self.name, "safe stop", record)
 
     def summary(self) -> dict[str, object]:
         return {"drive_commands": self.commands, "drive_state": self.power.state.name,
-                "heartbeat_lost": self.heartbeat_lost}
+                "heartbeat_lost": self.heartbeat_lost, "rejected": dict(self.rejected),
+                "emcy_sent": {f"0x{c:04X}": n for c, n in self.emcy_sent.items()},
+                "safe_stops": list(self.safe_stops),
+                "heartbeat_losses": self._hb_watch.losses,
+                "heartbeat_recoveries": self._hb_watch.recoveries}
 
 
 class SimulatedEncoder(_CanOpenDevice):
@@ -193,6 +272,9 @@ class SimulatedEncoder(_CanOpenDevice):
         if frame.can_id != _SYNC:
             self.handle_nmt(frame.data)
             return
+        if frame.data:
+            raise FrameLengthError(f"SYNC with {len(frame.data)} data bytes",
+                                   expected=0, got=len(frame.data))
         if self.nmt_state != NmtState.OPERATIONAL:
             return
         _, th1, th2, _, w1, w2 = self.plant.plant_state()
@@ -205,3 +287,7 @@ class SimulatedEncoder(_CanOpenDevice):
                 * 6.283185307179586
         self.port.send(Frame(self._tpdo, encode_encoder_tpdo1(self._counts(angle),
                                                               self._counts_s(rate))))
+
+    def summary(self) -> dict[str, object]:
+        return {"rejected": dict(self.rejected),
+                "emcy_sent": {f"0x{c:04X}": n for c, n in self.emcy_sent.items()}}

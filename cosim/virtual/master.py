@@ -21,7 +21,8 @@ from cosim.plant.fmu_plant import Plant
 from cosim.plant.stepper import PlantStepper, StepObserver
 from cosim.virtual.bus import VirtualCanBus
 from rig.bus.frames import Frame
-from rig.bus.node import Node
+from rig.bus.node import EXTENDED, Node
+from rig.logs.events import EventLog
 from rig.logs.writer import RunLogWriter
 from rig.rig_config import RigConfig
 
@@ -63,6 +64,9 @@ class _Port:
         if self._master.log is not None:
             self._master.log.signals(topic, self._master.now, values)
 
+    def event(self, source: str, kind: str, fields: Mapping[str, object]) -> None:
+        self._master.event(source, kind, fields)
+
 
 class VirtualTimeMaster:
     """Runs plant, nodes and bus together. Plant-side nodes get ``self`` as their PlantAccess."""
@@ -72,13 +76,14 @@ class VirtualTimeMaster:
         self.plant = plant
         self.rig = rig
         self.log = log
+        self.events = EventLog(log) if log is not None else None
         self.now = 0
         self._queue: list[tuple[int, int, int, Callable[..., None], tuple[Any, ...]]] = []
         self._seq = 0
         self.bus = VirtualCanBus(rig, self.schedule)
         self.bus.deliver = self._deliver
         self._nodes: list[Node] = []
-        # per CAN ID: (name, on_frame) of each node that accepts it
+        # per acceptance key (rig.bus.node.frame_key): (name, deliver) of each node accepting it
         self._subscribers: dict[int, list[tuple[str, Callable[[Frame, int], None]]]] = {}
         self._step = rig.plant_step_ns
         self._stepper = PlantStepper(plant, self._step, log=log, observer=observer)
@@ -92,7 +97,12 @@ class VirtualTimeMaster:
             node.attach(_Port(self, node))
             self._nodes.append(node)
             for can_id in node.accepts:
-                self._subscribers.setdefault(can_id, []).append((node.name, node.on_frame))
+                self._subscribers.setdefault(can_id, []).append((node.name, node.deliver))
+
+    def event(self, source: str, kind: str, fields: Mapping[str, object]) -> None:
+        """Log an event of a node or layer at the current time (no-op without a log)."""
+        if self.events is not None:
+            self.events.event(self.now, source, kind, fields)
 
     def schedule(self, at_ns: int, order: int, fn: Callable[..., None], *args: Any) -> None:
         self._seq += 1
@@ -115,9 +125,10 @@ class VirtualTimeMaster:
     def _deliver(self, frame: Frame, sender: str, tx_ns: int, rx_ns: int) -> None:
         if self.log is not None:
             self.log.frame(frame, tx_ns, rx_ns, sender)
-        for name, on_frame in self._subscribers.get(frame.can_id, ()):
+        key = frame.can_id | EXTENDED if frame.is_extended else frame.can_id
+        for name, deliver in self._subscribers.get(key, ()):
             if name != sender:
-                on_frame(frame, rx_ns)
+                deliver(frame, rx_ns)
 
     def run(self, end_ns: int) -> RunStats:
         """Run until ``end_ns`` (or until the stop check says so); returns the stats."""

@@ -7,12 +7,19 @@ Call sequence, enforced by both runners::
 
     node.attach(port)            # once, before anything else
     node.start(now_ns)           # once; may send frames and arm timers
-    node.on_frame(frame, now_ns) # for each received frame whose ID is in node.accepts
+    node.deliver(frame, now_ns)  # for each received frame whose key is in node.accepts
     node.on_timer(tag, now_ns)   # when a timer armed with port.arm_timer fires
     node.stop(now_ns)            # once, at the end of the run (no frames after it)
 
-All times are integer nanoseconds on the run's clock. A handler that raises ends the run: the
-runner logs the error and stops every node.
+All times are integer nanoseconds on the run's clock. ``deliver`` is the template method the
+runners call: it refuses remote (RTR) frames, calls ``on_frame``, and turns a
+:class:`~rig.errors.ProtocolError` from it (a malformed or forged frame) into a rejection that
+is counted by reason, logged as an event and answered by ``on_rejected``. No frame ends a
+run. Any other exception from a handler is a bug: it ends the run, the runner logs the error
+and stops every node.
+
+Acceptance keys: a standard (11-bit) frame's key is its ID, an extended (29-bit) frame's is
+``can_id | EXTENDED`` (see :func:`frame_key`), so the two ID spaces never match each other.
 """
 
 from __future__ import annotations
@@ -21,6 +28,15 @@ from collections.abc import Mapping
 from typing import Protocol
 
 from rig.bus.frames import Frame
+from rig.errors import ProtocolError
+
+#: Added to a 29-bit ID in acceptance keys: no 11-bit ID has this bit.
+EXTENDED = 1 << 31
+
+
+def frame_key(frame: Frame) -> int:
+    """The acceptance key of a frame: the ID, with :data:`EXTENDED` set for a 29-bit one."""
+    return frame.can_id | EXTENDED if frame.is_extended else frame.can_id
 
 
 class NodePort(Protocol):
@@ -38,20 +54,28 @@ class NodePort(Protocol):
     def record(self, topic: str, values: Mapping[str, float]) -> None:
         """Log decoded signals under ``topic`` at the current time."""
 
+    def event(self, source: str, kind: str, fields: Mapping[str, object]) -> None:
+        """Log a discrete event (a rejected frame, a safe stop, an injected fault) now."""
+
 
 class Node:
     """Base class. Subclasses set ``name`` and ``accepts`` and override the handlers they need.
 
-    ``accepts`` is the set of CAN IDs the node wants (its receive filter); the runner delivers
-    nothing else, which is both the CAN controller's acceptance filter and the hot path's
-    shortcut.
+    ``accepts`` is the set of acceptance keys (:func:`frame_key`: 11-bit IDs as they are) the
+    node wants (its receive filter); the runner delivers nothing else, which is both the CAN
+    controller's acceptance filter and the hot path's shortcut. ``remote_ok`` is the subset on
+    which remote (RTR) frames are answered rather than refused (none by default: the rig's
+    PDOs are synchronous, CiA 301 RTR-requested PDOs are not supported).
     """
 
     name: str = "node"
     accepts: frozenset[int] = frozenset()
+    remote_ok: frozenset[int] = frozenset()
 
     def __init__(self) -> None:
         self._port: NodePort | None = None
+        #: Frames refused, by reason (``ProtocolError.reason``, or "remote frame").
+        self.rejected: dict[str, int] = {}
 
     @property
     def port(self) -> NodePort:
@@ -65,8 +89,32 @@ class Node:
     def start(self, now_ns: int) -> None:
         """Called once at the start of the run."""
 
+    def deliver(self, frame: Frame, now_ns: int) -> None:
+        """What the runners call for each accepted frame; subclasses override ``on_frame``."""
+        if frame.is_remote and frame_key(frame) not in self.remote_ok:
+            self.reject(frame, "remote frame", now_ns)
+            return
+        try:
+            self.on_frame(frame, now_ns)
+        except ProtocolError as exc:
+            self.reject(frame, exc.reason, now_ns, exc)
+
     def on_frame(self, frame: Frame, now_ns: int) -> None:
-        """A frame with an ID in ``accepts`` arrived."""
+        """A frame with a key in ``accepts`` arrived. Raise ProtocolError to refuse it."""
+
+    def reject(self, frame: Frame, reason: str, now_ns: int,
+               error: ProtocolError | None = None) -> None:
+        """Refuse ``frame``: count it under ``reason``, log an event, call ``on_rejected``."""
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+        self.port.event(self.name, "rejected", {
+            "reason": reason, "can_id": frame.can_id, "extended": frame.is_extended,
+            "remote": frame.is_remote, "data": frame.data.hex(),
+            "detail": str(error) if error is not None else ""})
+        self.on_rejected(frame, reason, error, now_ns)
+
+    def on_rejected(self, frame: Frame, reason: str, error: ProtocolError | None,
+                    now_ns: int) -> None:
+        """Answer a refused frame as the protocol says (e.g. an EMCY); default: nothing."""
 
     def on_timer(self, tag: str, now_ns: int) -> None:
         """A timer armed with ``port.arm_timer`` fired."""

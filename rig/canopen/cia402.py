@@ -161,7 +161,9 @@ def state_from_statusword(statusword: int) -> State:
     try:
         return _STATE_OF_BITS[statusword & _STATE_BITS]
     except KeyError as exc:
-        raise ProtocolError(f"statusword 0x{statusword:04X} matches no CiA 402 state") from exc
+        error = ProtocolError(f"statusword 0x{statusword:04X} matches no CiA 402 state")
+        error.reason = "statusword matches no state"
+        raise error from exc
 
 
 # Enum attribute access costs 0.1-0.2 us on Python 3.11; the per-frame paths use these.

@@ -27,7 +27,7 @@ from enum import IntEnum, IntFlag
 from pathlib import Path
 from typing import Final
 
-from rig.errors import ConfigError, ProtocolError
+from rig.errors import ConfigError, FrameLengthError, ProtocolError
 
 DBC_PATH: Final = Path(__file__).with_name("canopen.dbc")
 DRIVE_EDS_PATH: Final = Path(__file__).with_name("drive.eds")
@@ -101,6 +101,7 @@ class EmcyCode(IntEnum):
     HEARTBEAT = 0x8130  # a consumed heartbeat timed out
     PDO_LENGTH = 0x8210  # PDO shorter than its mapping
     PDO_LENGTH_EXCEEDED = 0x8220  # PDO longer than its mapping
+    RPDO_TIMEOUT = 0x8250  # an RPDO did not come within its event timer
     SYNC_LENGTH = 0x8240  # SYNC with a DLC the node does not expect
 
 
@@ -148,10 +149,10 @@ _EMCY_MANUFACTURER_SIZE: Final = 5
 _MAX_NODE_ID: Final = 127
 
 
-def _length_error(frame: str, expected: int, data: bytes) -> ProtocolError:
-    return ProtocolError(
-        f"{frame}: expected {expected} data bytes, got {len(data)} ({bytes(data).hex()})"
-    )
+def _length_error(frame: str, expected: int, data: bytes) -> FrameLengthError:
+    return FrameLengthError(
+        f"{frame}: expected {expected} data bytes, got {len(data)} ({bytes(data).hex()})",
+        expected=expected, got=len(data))
 
 
 def _value_error(frame: str, values: Mapping[str, object], exc: struct.error) -> ProtocolError:

@@ -52,9 +52,10 @@ from typing import TYPE_CHECKING, Any
 
 from rig.bus.delay_stage import DelayStage
 from rig.bus.frames import Frame
-from rig.bus.node import Node
+from rig.bus.node import EXTENDED, Node
 from rig.bus.wire_timing import transmission_table
 from rig.errors import BusError, ConfigError
+from rig.logs.events import EventLog
 from rig.logs.writer import RunLogWriter
 from rig.realtime.clock import RunClock
 from rig.realtime.pacing import Pacing
@@ -130,6 +131,11 @@ class _Port:
         if log is not None:  # at the time of the event being handled
             log.signals(topic, self._runner.event_ns, values)
 
+    def event(self, source: str, kind: str, fields: Mapping[str, object]) -> None:
+        events = self._runner.events
+        if events is not None:
+            events.event(self._runner.event_ns, source, kind, fields)
+
 
 class RealTimeRunner:
     """Runs ``nodes`` on ``bus`` in real time.
@@ -153,6 +159,7 @@ class RealTimeRunner:
         if len(set(names)) != len(names):
             raise ConfigError(f"node names must be unique on one runner, got {names}")
         self.bus, self.rig, self.clock, self.log = bus, rig, clock, log
+        self.events = EventLog(log) if log is not None else None
         self._stage, self._tick, self.remote = delay_stage, tick, remote
         self._startup_ns, self._silence_ns = startup_timeout_ns, silence_timeout_ns
         self.pacing = Pacing(period_tag, rig.control_period_ns)
@@ -356,12 +363,13 @@ class RealTimeRunner:
             self.logged += 1
         if not deliver:
             return
-        subscribers = self._subscribers.get(frame.can_id)
+        key = frame.can_id | EXTENDED if frame.is_extended else frame.can_id
+        subscribers = self._subscribers.get(key)
         if subscribers:
             self.event_ns = rx
             for node in subscribers:
                 if node.name != sender:
-                    node.on_frame(frame, rx)
+                    node.deliver(frame, rx)
 
     def _own_echo(self, frame: Frame) -> tuple[int, str] | None:
         """(tx_ns, sender) when ``frame`` is the echo of one sent here, else None."""

@@ -32,7 +32,7 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
 
 from rig.bus.frames import Frame, TimedFrame
-from rig.bus.node import Node
+from rig.bus.node import Node, frame_key
 from rig.canopen.protocol import CobId
 from rig.errors import ConfigError, LogFormatError
 from rig.logs.reader import read_frames, read_metadata
@@ -66,6 +66,9 @@ class CapturePort:
 
     def record(self, topic: str, values: Mapping[str, float]) -> None:
         """Signals are not compared: the frames carry what the node decided."""
+
+    def event(self, source: str, kind: str, fields: Mapping[str, object]) -> None:
+        """Events are not compared either."""
 
     def fire_timers(self, node: Node, until_ns: int) -> None:
         """Fire every timer due at or before ``until_ns`` (ns), in time then arming order."""
@@ -192,10 +195,10 @@ def rerun_node(node: Node, frames: Iterable[TimedFrame], path: PathLike = "",
             started = True
         if tf.sender == name:
             recorded.append(tf)
-        elif tf.frame.can_id in accepts:
+        elif frame_key(tf.frame) in accepts:
             port.fire_timers(node, tf.rx_ns)
             port.now = tf.rx_ns
-            node.on_frame(tf.frame, tf.rx_ns)
+            node.deliver(tf.frame, tf.rx_ns)
             fed += 1
     if not started:
         raise LogFormatError(f"{os.fspath(path)} holds no frames")

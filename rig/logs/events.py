@@ -1,0 +1,51 @@
+"""Discrete events of a run on the ``/events`` topic of its MCAP log.
+
+An event is what a counter alone would lose: which node refused which frame and why, when a
+supervisor stopped the drive and how late, which fault the manipulator injected. One JSON
+message per event, ``log_time`` = ``publish_time`` = the event's time (integer ns of the
+run's clock), with at least ``source`` (the node or layer) and ``kind``; the other fields
+depend on the kind. The channel is made on the first event, so a run without any has the same
+log layout as before.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from typing import Final
+
+from rig.logs.writer import KIND_KEY, McapFileWriter
+
+TOPIC_EVENTS: Final = "/events"
+
+_SCHEMA: Final = {
+    "type": "object",
+    "title": "dip_rig/Event",
+    "properties": {
+        "t_ns": {"type": "integer"},
+        "source": {"type": "string"},
+        "kind": {"type": "string"},
+    },
+    "required": ["t_ns", "source", "kind"],
+}
+
+
+class EventLog:
+    """Writes events onto ``writer``'s ``/events`` channel."""
+
+    def __init__(self, writer: McapFileWriter) -> None:
+        self._writer = writer
+        self._channel: int | None = None
+        self.count = 0
+
+    def event(self, t_ns: int, source: str, kind: str, fields: Mapping[str, object]) -> None:
+        """Log one event at ``t_ns`` (ns); ``fields`` must be JSON-able (others become str)."""
+        if self._channel is None:
+            schema = self._writer.register_schema(
+                "dip_rig/Event", "jsonschema", json.dumps(_SCHEMA).encode())
+            self._channel = self._writer.register_channel(
+                TOPIC_EVENTS, "json", schema, {KIND_KEY: "events"})
+        body = {"t_ns": t_ns, "source": source, "kind": kind, **fields}
+        self._writer.add_message(self._channel, t_ns, t_ns,
+                                 json.dumps(body, separators=(",", ":"), default=str).encode())
+        self.count += 1
