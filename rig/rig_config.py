@@ -114,6 +114,7 @@ class ControllerConfig:
     gains: tuple[float, ...]  # six of them
     max_force_n: float = 100.0  # controller-side output saturation
     description: str = ""
+    reenable: bool = False  # after a safe stop, enable again (fault reset included) when able
 
     def __post_init__(self) -> None:
         if len(self.gains) != 6 or not all(abs(g) < float("inf") for g in self.gains):

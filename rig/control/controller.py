@@ -5,38 +5,58 @@ four feedback PDOs of a cycle have arrived (after the bus latency) it rebuilds t
 the raw counts, computes u = -K x, saturates it, and sends the drive's RPDO1 (controlword and
 target torque). Until the drive reports *Operation enabled* it runs the CiA 402 enable
 sequence with zero torque. It never sees the plant, only frames.
+
+Supervision (rig.control.supervision): on missing feedback, an EMCY, a statusword that matches
+no state, or a drive that leaves *Operation enabled*, it sends quick stop with zero torque and
+keeps doing so; a drive in *Fault* is reset only with ``ControllerConfig.reenable``.
 """
 
 from __future__ import annotations
 
+from collections import Counter
+
 from rig.bus.frames import Frame
 from rig.bus.node import Node
-from rig.canopen.cia402 import STATUSWORD_PATTERNS, State, next_controlword
+from rig.canopen.cia402 import (
+    STATUSWORD_PATTERNS,
+    Command,
+    State,
+    next_controlword,
+    state_from_statusword,
+)
 from rig.canopen.protocol import (
     CobId,
+    EmcyCode,
     NmtCommand,
     NmtState,
     Scaling,
     decode_drive_tpdo1,
     decode_drive_tpdo2,
+    decode_emcy,
     decode_encoder_tpdo1,
     encode_heartbeat,
     encode_nmt,
     encode_rpdo1,
     encode_sync,
 )
+from rig.control.supervision import ControllerSupervisor
+from rig.errors import ProtocolError
 from rig.rig_config import FEEDBACK_IDS, ControllerConfig, RigConfig
 
 _OPERATION_ENABLED_MASK, _OPERATION_ENABLED = STATUSWORD_PATTERNS[State.OPERATION_ENABLED]
 _ALL_FEEDBACK = 0b1111
 _SYNC = Frame(int(CobId.SYNC), encode_sync())
 _DRIVE_TPDO1, _DRIVE_TPDO2 = int(CobId.DRIVE_TPDO1), int(CobId.DRIVE_TPDO2)
-_ENC_LOWER = int(CobId.ENC_LOWER_TPDO1)
+_ENC_LOWER, _ENC_UPPER = int(CobId.ENC_LOWER_TPDO1), int(CobId.ENC_UPPER_TPDO1)
+_EMCY_IDS = frozenset({int(CobId.DRIVE_EMCY), int(CobId.ENC_LOWER_EMCY),
+                       int(CobId.ENC_UPPER_EMCY)})
+_QUICK_STOP = int(Command.QUICK_STOP)
+_FAULT = State.FAULT
 
 
 class ControllerNode(Node):
     name = "controller"
-    accepts = frozenset(FEEDBACK_IDS)
+    accepts = frozenset(FEEDBACK_IDS) | _EMCY_IDS
 
     def __init__(self, rig: RigConfig, controller: ControllerConfig) -> None:
         super().__init__()
@@ -54,6 +74,10 @@ class ControllerNode(Node):
         self.cycles = 0
         self.commands = 0
         self.saturated = 0
+        self.supervisor = ControllerSupervisor(rig, reenable=controller.reenable)
+        #: RPDO1 payloads sent (the drive's applied ones are checked against them).
+        self.sent: Counter[bytes] = Counter()
+        self.emcy_received: dict[str, int] = {}
 
     def start(self, now_ns: int) -> None:
         port = self.port
@@ -66,6 +90,9 @@ class ControllerNode(Node):
         port = self.port
         if tag == "sync":
             self.cycles += 1
+            stop = self.supervisor.tick(now_ns)
+            if stop is not None:
+                self._stopped(stop)
             port.send(_SYNC)
             port.arm_timer(now_ns + self.rig.control_period_ns, "sync")
         elif tag == "heartbeat":
@@ -76,7 +103,9 @@ class ControllerNode(Node):
     def on_frame(self, frame: Frame, now_ns: int) -> None:
         cid, raw = frame.can_id, self._raw
         if cid == _DRIVE_TPDO1:
-            raw[0], raw[1] = decode_drive_tpdo1(frame.data)
+            statusword, position = decode_drive_tpdo1(frame.data)
+            state_from_statusword(statusword)  # a statusword of no state: refused, a fault
+            raw[0], raw[1] = statusword, position
             self._have |= 1
         elif cid == _DRIVE_TPDO2:
             raw[2], _ = decode_drive_tpdo2(frame.data)
@@ -84,12 +113,47 @@ class ControllerNode(Node):
         elif cid == _ENC_LOWER:
             raw[3], raw[4] = decode_encoder_tpdo1(frame.data)
             self._have |= 4
-        else:
+        elif cid == _ENC_UPPER:
             raw[5], raw[6] = decode_encoder_tpdo1(frame.data)
             self._have |= 8
+        else:
+            self._emcy(frame, now_ns)
+            return
         if self._have == _ALL_FEEDBACK:
             self._have = 0
+            self.supervisor.feedback.seen(now_ns)
             self._command()
+
+    def _emcy(self, frame: Frame, now_ns: int) -> None:
+        code, register, _ = decode_emcy(frame.data)
+        key = f"0x{frame.can_id:03X}:0x{code:04X}"
+        self.emcy_received[key] = self.emcy_received.get(key, 0) + 1
+        self.port.event(self.name, "emcy", {"can_id": frame.can_id, "code": code,
+                                            "register": register})
+        if code != EmcyCode.NO_ERROR:
+            stop = self.supervisor.stop(f"EMCY 0x{code:04X} from 0x{frame.can_id:03X}",
+                                        now_ns, now_ns)
+            if stop is not None:
+                self._stopped(stop)
+
+    def on_rejected(self, frame: Frame, reason: str, error: ProtocolError | None,
+                    now_ns: int) -> None:
+        if frame.can_id == _DRIVE_TPDO1 and error is not None and not frame.is_remote \
+                and reason == "statusword matches no state":
+            stop = self.supervisor.stop("feedback fault: " + str(error), now_ns, now_ns)
+            if stop is not None:
+                self._stopped(stop)
+
+    def _stopped(self, record: dict[str, object]) -> None:
+        """A safe stop was latched: report it and quick-stop the drive now."""
+        self.port.event(self.name, "safe stop", record)
+        self._send_command(_QUICK_STOP, 0)
+
+    def _send_command(self, controlword: int, torque_permille: int) -> None:
+        self._controlword = controlword
+        data = encode_rpdo1(controlword, torque_permille)
+        self.sent[data] += 1
+        self.port.send(Frame(int(CobId.DRIVE_RPDO1), data))
 
     def state_estimate(self) -> tuple[float, float, float, float, float, float]:
         """[x, theta1, theta2, dx, dtheta1, dtheta2] from the last raw feedback (SI units)."""
@@ -103,6 +167,26 @@ class ControllerNode(Node):
     def _command(self) -> None:
         statusword = self._raw[0]
         enabled = statusword & _OPERATION_ENABLED_MASK == _OPERATION_ENABLED
+        sup = self.supervisor
+        if enabled:
+            sup.was_enabled = True
+        elif not sup.stopped:
+            state = state_from_statusword(statusword)
+            if sup.was_enabled:
+                stop = sup.stop(f"drive left Operation enabled: {state.value}",
+                                self.port.now_ns(), self.port.now_ns())
+            elif state is _FAULT and not sup.reenable:
+                stop = sup.stop("drive in Fault (no automatic fault reset)",
+                                self.port.now_ns(), self.port.now_ns())
+            else:
+                stop = None
+            if stop is not None:
+                self.port.event(self.name, "safe stop", stop)
+        if sup.stopped and not sup.may_resume():
+            self.commands += 1
+            self._send_command(_QUICK_STOP, 0)
+            self.command_sent(0.0)
+            return
         self._controlword = next_controlword(statusword, self._controlword)
         x = self.feedback_state(self.state_estimate())
         k = self._k
@@ -115,8 +199,7 @@ class ControllerNode(Node):
             force = limit if force > 0 else -limit
             self.saturated += 1
         self.commands += 1
-        self.port.send(Frame(int(CobId.DRIVE_RPDO1),
-                             encode_rpdo1(self._controlword, self._to_torque(force))))
+        self._send_command(self._controlword, self._to_torque(force))
         self.port.record("/controller/command", {
             "x": x[0], "theta1": x[1], "theta2": x[2], "dx": x[3], "dtheta1": x[4],
             "dtheta2": x[5], "force_n": force, "enabled": float(enabled)})
@@ -135,5 +218,7 @@ class ControllerNode(Node):
 
     def summary(self) -> dict[str, object]:
         return {"sync_cycles": self.cycles, "commands": self.commands,
-                "saturated_commands": self.saturated}
+                "saturated_commands": self.saturated, "rejected": dict(self.rejected),
+                "emcy_received": dict(self.emcy_received),
+                "safe_stops": list(self.supervisor.stops)}
 
