@@ -231,10 +231,11 @@ class SimulatedDrive(_CanOpenDevice):
             self.power.quick_stop_complete()
         periods = (now_ns - since_ns) / self.rig.control_period_ns
         record: dict[str, object] = {"cause": cause, "t_ns": now_ns, "since_ns": since_ns,
-                                     "periods": periods, "torque_off": acted,
-                                     "emcy": f"0x{code:04X}" if acted else ""}
-        self.safe_stops.append(record)
-        self.port.event(self.name, "safe stop", record)
+                                     "periods": periods}
+        if acted:  # torque was on: a safe stop; else only the loss is worth an event
+            record["emcy"] = f"0x{code:04X}"
+            self.safe_stops.append(record)
+        self.port.event(self.name, "safe stop" if acted else "lost", record)
 
     def summary(self) -> dict[str, object]:
         return {"drive_commands": self.commands, "drive_state": self.power.state.name,

@@ -34,6 +34,7 @@ from cosim.virtual.episode import (
 from cosim.virtual.master import RunStats
 from rig.bus.config import BusOptions, open_bus
 from rig.bus.delay_stage import DelayStage
+from rig.bus.faults import with_faults
 from rig.bus.frames import Frame
 from rig.bus.node import Node
 from rig.canopen.protocol import (
@@ -218,7 +219,7 @@ def run_drive(run: PlantRunConfig, bus: BusOptions, *, log_path: Path | None = N
             clock = RunClock(epoch_ns, clock_offset_ns)
             side = PlantSide.build(plant, run, log)
             runner = RealTimeRunner(
-                can_bus, side.nodes, rig=run.rig, clock=clock, log=log,
+                can_bus, with_faults(side.nodes, run.rig)[0], rig=run.rig, clock=clock, log=log,
                 delay_stage=DelayStage(run.rig) if bus.delay_stage else None,
                 tick=side.access.tick, remote="the controller",
                 startup_timeout_ns=seconds_to_ns(startup_timeout_s, "startup timeout"))

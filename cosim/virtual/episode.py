@@ -18,7 +18,9 @@ from cosim.devices.nodes import SimulatedDrive, SimulatedEncoder
 from cosim.plant.fmu_build import sha256
 from cosim.plant.fmu_plant import Plant, plant_for, track_end_m
 from cosim.virtual.master import RunStats, VirtualTimeMaster
+from rig.bus.faults import with_faults
 from rig.control.controller import ControllerNode
+from rig.control.supervision import safety_report
 from rig.errors import ConfigError
 from rig.logs.loop_delay import measure_loop_delays
 from rig.logs.run_meta import library_versions
@@ -93,6 +95,7 @@ class EpisodeResult:
     drive: dict[str, object]
     loop_delay: dict[str, dict[str, float]] | None = None
     log_path: str | None = None
+    safety: dict[str, object] = field(default_factory=dict)  # rig.control.supervision
 
     def as_dict(self) -> dict[str, object]:
         return asdict(self)
@@ -189,12 +192,17 @@ def run_episode(cfg: EpisodeConfig, *, plant: Plant | None = None, log_path: Pat
             watch = EpisodeWatch(cfg, on_progress, cfg.rig.plant_step_ns)
             master = VirtualTimeMaster(plant, cfg.rig, log=log, observer=watch)
             drive = SimulatedDrive(cfg.rig, master)
-            master.add_nodes([drive, SimulatedEncoder(cfg.rig, master, upper=False),
-                              SimulatedEncoder(cfg.rig, master, upper=True), controller])
+            devices = [drive, SimulatedEncoder(cfg.rig, master, upper=False),
+                       SimulatedEncoder(cfg.rig, master, upper=True), controller]
+            nodes, faults = with_faults(devices, cfg.rig)
+            master.add_nodes(nodes)
             started = time.perf_counter()
             stats = master.run(seconds_to_ns(cfg.duration_s, "duration"))
             wall = time.perf_counter() - started
             result = episode_result(cfg, stats, watch, wall, controller.summary(), drive.summary())
+            result.safety = safety_report({n.name: n.summary() for n in devices}, drive.applied,
+                                          controller.sent,
+                                          faults.summary() if faults is not None else None)
             if log is not None and log_path is not None:
                 result.log_path = str(log_path)
                 log.close(result.as_dict())

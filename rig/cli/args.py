@@ -78,6 +78,8 @@ def add_rig_arguments(p: argparse.ArgumentParser) -> None:
                    help="uniform random extra latency per frame, 0..SECONDS (seeded)")
     g.add_argument("--encoder-noise", type=float, default=0.0, metavar="COUNTS",
                    help="std dev of angle encoder noise, counts (seeded)")
+    from rig.cli.faults import add_fault_argument
+    add_fault_argument(g)
 
 
 def controller_config(args: argparse.Namespace, params: Any) -> Any:
@@ -97,12 +99,14 @@ def controller_config(args: argparse.Namespace, params: Any) -> Any:
 
 
 def rig_config(args: argparse.Namespace) -> Any:
+    from rig.cli.faults import fault_specs
     from rig.rig_config import RigConfig, seconds_to_ns
 
     return RigConfig(control_period_ns=seconds_to_ns(args.period, "--period"),
                      bitrate=args.bitrate, seed=args.seed,
                      latency_jitter_ns=seconds_to_ns(args.jitter, "--jitter"),
-                     encoder_noise_counts=args.encoder_noise).with_delay(
+                     encoder_noise_counts=args.encoder_noise,
+                     faults=fault_specs(args)).with_delay(
                          command_s=args.delay, feedback_s=args.feedback_delay)
 
 

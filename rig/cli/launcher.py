@@ -77,7 +77,8 @@ def rig_argv(rig: RigConfig) -> list[str]:
             "--feedback-delay", _seconds(rig.feedback_delay_ns),
             "--bitrate", str(rig.bitrate), "--seed", str(rig.seed),
             "--jitter", _seconds(rig.latency_jitter_ns),
-            "--encoder-noise", repr(rig.encoder_noise_counts)]
+            "--encoder-noise", repr(rig.encoder_noise_counts),
+            *(arg for spec in rig.faults for arg in ("--fault", spec))]
     from rig.cli.args import add_rig_arguments, rig_config
 
     parser = argparse.ArgumentParser()  # the round trip through the options is the check
@@ -85,7 +86,7 @@ def rig_argv(rig: RigConfig) -> list[str]:
     if rig_config(parser.parse_args(argv)) != rig:
         raise ConfigError("this rig configuration has settings the command line cannot pass "
                           "to the side processes (only period, delays, bit rate, seed, jitter "
-                          "and encoder noise)")
+                          "encoder noise and faults)")
     return argv
 
 

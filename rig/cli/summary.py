@@ -23,5 +23,27 @@ def print_summary(s: dict[str, Any], cfg: Any) -> None:
               f"{ld['feedback']['median_s'] * 1e3:.3f} ms")
     print(f"  {s['frames']} frames, bus load {s['bus_load'] * 100:.1f} %, "
           f"real-time factor {s['real_time_factor']:.1f}x")
+    print_safety(s.get("safety") or {})
     if s["log_path"]:
         print(f"Log: {s['log_path']}")
+
+
+def print_safety(safety: dict[str, Any]) -> None:
+    """What went wrong and how the rig answered (rig.control.supervision.safety_report)."""
+    if not safety:
+        return
+    injected = safety.get("faults", {}).get("injected", {})
+    if injected:
+        print("  faults injected: " + ", ".join(f"{k} {v}" for k, v in injected.items()))
+    for node, reasons in safety.get("rejected", {}).items():
+        print(f"  frames rejected by {node}: "
+              + ", ".join(f"{r} {n}" for r, n in reasons.items()))
+    for key, label in (("emcy_sent", "EMCY sent by"), ("emcy_received", "EMCY received by")):
+        for node, codes in safety.get(key, {}).items():
+            print(f"  {label} {node}: " + ", ".join(f"{c} x{n}" for c, n in codes.items()))
+    for node, stops in safety.get("safe_stops", {}).items():
+        for stop in stops:
+            print(f"  safe stop by {node} at {stop['t_ns'] * 1e-9:.3f} s: {stop['cause']} "
+                  f"({stop['periods']:.1f} control periods after it began)")
+    print(f"  commands applied by the drive that the controller did not send: "
+          f"{safety.get('forged_commands', 0)}")

@@ -16,6 +16,9 @@ Pure logic apart from the times the node passes in (integer ns).
 
 from __future__ import annotations
 
+from collections import Counter
+from collections.abc import Mapping
+
 from rig.canopen.supervision import Watchdog
 from rig.rig_config import RigConfig
 
@@ -59,3 +62,27 @@ class ControllerSupervisor:
         self.cause = None
         self.was_enabled = False
         return True
+
+
+def forged_commands(applied: Counter[bytes], sent: Counter[bytes]) -> int:
+    """RPDO1 payloads the drive applied beyond those the controller sent (0 unless forged)."""
+    return sum((applied - sent).values())
+
+
+def safety_report(summaries: Mapping[str, Mapping[str, object]], applied: Counter[bytes],
+                  sent: Counter[bytes], faults: Mapping[str, object] | None = None
+                  ) -> dict[str, object]:
+    """What went wrong in a run and how the rig answered, from the nodes' summaries.
+
+    ``rejected``: frames refused, by node and reason; ``emcy_sent`` / ``emcy_received``: by
+    node and code; ``safe_stops``: by node, each with its cause and its reaction time in
+    control periods (``periods``, from when the cause began); ``forged_commands``: RPDO1s
+    the drive applied that the controller did not send; ``faults``: the manipulator's counts.
+    """
+    def pick(key: str) -> dict[str, object]:
+        return {name: s[key] for name, s in summaries.items() if s.get(key)}
+
+    return {"rejected": pick("rejected"), "emcy_sent": pick("emcy_sent"),
+            "emcy_received": pick("emcy_received"), "safe_stops": pick("safe_stops"),
+            "forged_commands": forged_commands(applied, sent),
+            "faults": dict(faults) if faults else {}}

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from rig.bus.config import BusOptions, open_bus
 from rig.bus.delay_stage import DelayStage
+from rig.bus.faults import with_faults
 from rig.bus.frames import Frame
 from rig.bus.node import Node
 from rig.canopen.protocol import (
@@ -76,8 +77,9 @@ def run_control(rig: RigConfig, controller: ControllerConfig, bus: BusOptions, *
     node = ControllerNode(rig, controller)
     master = NetworkMaster()
     with open_bus(bus) as can_bus, open_log(log_path, frame_id=bus.channel) as log:
+        nodes, _faults = with_faults([node, master], rig)  # --fault: rig.bus.faults
         runner = RealTimeRunner(
-            can_bus, [node, master], rig=rig, clock=clock, log=log,
+            can_bus, nodes, rig=rig, clock=clock, log=log,
             delay_stage=DelayStage(rig) if bus.delay_stage else None, remote="the drive side",
             startup_timeout_ns=seconds_to_ns(startup_timeout_s, "startup timeout"),
             period_tag="sync")

@@ -1,0 +1,395 @@
+"""The fault manipulator: a layer between the nodes and the bus that makes the bus hostile.
+
+Like libcosim's manipulators it sits where a node's frames enter the bus, so it is the same in
+virtual and in real time: :func:`with_faults` wraps each node so that what it sends passes the
+layer (drop, delay, corrupt, duplicate, malformed, silence), and adds one node, ``faults``,
+that injects frames of its own (spoof, babble, fuzz) and sends the delayed ones. Every
+injected fault is an event (``/events``, source ``faults``) and a count in
+:meth:`FaultLayer.summary`. Random choices come from one generator per spec seeded from the
+run's seed, so a virtual-time run is reproducible.
+
+Spec syntax (``--fault SPEC``, repeatable): ``KIND[:KEY=VALUE[,KEY=VALUE...]]``, times in
+seconds, IDs decimal or 0x-hex, several IDs joined with ``+``.
+
+=========  =================================================  ==============================
+kind       what it does                                       keys (required in caps)
+=========  =================================================  ==============================
+drop       loses a frame with probability p                   p, id, node, at, for
+delay      holds a frame ``s`` seconds longer                 S, p, id, node, at, for
+corrupt    flips ``bits`` random data bits                    p, bits, id, node, at, for
+duplicate  sends a frame twice                                p, id, node, at, for
+malformed  sends a frame with another DLC (cut or padded)     p, id, node, at, for
+silence    the node's frames are lost (it stops)              NODE, at, for
+spoof      frames with random payloads on ``id`` at ``rate``  ID, RATE, dlc, ext, at, for
+babble     a flood of one fixed frame on ``id`` at ``rate``   ID, RATE, dlc, ext, at, for
+fuzz       random frames (rig IDs and others, any DLC,        RATE, at, for
+           some RTR or 29-bit) at ``rate`` on average
+=========  =================================================  ==============================
+
+``p`` defaults to 1, ``at`` to 0 and ``for`` to the rest of the run; ``id`` and ``node`` limit
+the frame faults to frames with one of those IDs / from that node (default: all).
+"""
+
+from __future__ import annotations
+
+import random
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Final, Literal, get_args
+
+from rig.bus.frames import Frame
+from rig.bus.node import Node, NodePort
+from rig.canopen.protocol import CobId
+from rig.errors import ConfigError
+from rig.rig_config import NS, RigConfig, seconds_to_ns
+
+FaultKind = Literal["drop", "delay", "corrupt", "duplicate", "malformed", "silence", "spoof",
+                    "babble", "fuzz"]
+KINDS: Final = get_args(FaultKind)
+_FRAME_KINDS: Final = frozenset({"drop", "delay", "corrupt", "duplicate", "malformed",
+                                 "silence"})
+_KEYS: Final[dict[str, frozenset[str]]] = {
+    "drop": frozenset({"p", "id", "node", "at", "for"}),
+    "delay": frozenset({"s", "p", "id", "node", "at", "for"}),
+    "corrupt": frozenset({"p", "bits", "id", "node", "at", "for"}),
+    "duplicate": frozenset({"p", "id", "node", "at", "for"}),
+    "malformed": frozenset({"p", "id", "node", "at", "for"}),
+    "silence": frozenset({"node", "at", "for"}),
+    "spoof": frozenset({"id", "rate", "dlc", "ext", "at", "for"}),
+    "babble": frozenset({"id", "rate", "dlc", "ext", "at", "for"}),
+    "fuzz": frozenset({"rate", "at", "for"}),
+}
+_REQUIRED: Final[dict[str, frozenset[str]]] = {
+    "delay": frozenset({"s"}), "silence": frozenset({"node"}),
+    "spoof": frozenset({"id", "rate"}), "babble": frozenset({"id", "rate"}),
+    "fuzz": frozenset({"rate"}),
+}
+#: Mapped data length of the rig's frames (a spoof without ``dlc`` uses it, else 8).
+RIG_LENGTHS: Final[dict[int, int]] = {
+    CobId.NMT: 2, CobId.SYNC: 0, CobId.DRIVE_RPDO1: 4, CobId.DRIVE_TPDO1: 6,
+    CobId.DRIVE_TPDO2: 6, CobId.ENC_LOWER_TPDO1: 8, CobId.ENC_UPPER_TPDO1: 8,
+    CobId.DRIVE_EMCY: 8, CobId.ENC_LOWER_EMCY: 8, CobId.ENC_UPPER_EMCY: 8,
+    CobId.DRIVE_HEARTBEAT: 1, CobId.ENC_LOWER_HEARTBEAT: 1, CobId.ENC_UPPER_HEARTBEAT: 1,
+    CobId.CONTROLLER_HEARTBEAT: 1,
+}
+_MAX_RATE_HZ: Final = 100_000.0
+INJECTOR_NAME: Final = "faults"
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    """One parsed ``--fault`` spec; times in ns, ``rate_hz`` in 1/s."""
+
+    text: str
+    kind: FaultKind
+    ids: frozenset[int] | None = None
+    node: str | None = None
+    p: float = 1.0
+    at_ns: int = 0
+    until_ns: int | None = None  # None: for good
+    delay_ns: int = 0
+    bits: int = 1
+    rate_hz: float = 0.0
+    dlc: int | None = None
+    extended: bool = False
+
+    def active(self, now_ns: int) -> bool:
+        return now_ns >= self.at_ns and (self.until_ns is None or now_ns < self.until_ns)
+
+    def matches(self, frame: Frame, sender: str) -> bool:
+        return ((self.ids is None or frame.can_id in self.ids)
+                and (self.node is None or self.node == sender))
+
+
+def _number(kind: str, key: str, value: str) -> float:
+    try:
+        number = float(value)
+    except ValueError as exc:
+        raise ConfigError(f"--fault {kind}: {key}={value!r} is not a number") from exc
+    if not number >= 0 or number == float("inf"):
+        raise ConfigError(f"--fault {kind}: {key}={value!r} must be finite and not negative")
+    return number
+
+
+def _ids(kind: str, value: str) -> frozenset[int]:
+    ids = set()
+    for part in value.split("+"):
+        try:
+            can_id = int(part.strip(), 0)
+        except ValueError as exc:
+            raise ConfigError(f"--fault {kind}: id={part!r} is not a CAN ID (0x201 or 513)"
+                              ) from exc
+        if not 0 <= can_id <= 0x1FFF_FFFF:
+            raise ConfigError(f"--fault {kind}: CAN ID {part} does not fit 29 bits")
+        ids.add(can_id)
+    return frozenset(ids)
+
+
+def parse_fault(text: str) -> FaultSpec:
+    """A :class:`FaultSpec` from ``KIND[:KEY=VALUE,...]``; ConfigError with a one-line reason."""
+    kind, _, rest = text.strip().partition(":")
+    kind = kind.strip().lower()
+    if kind not in KINDS:
+        raise ConfigError(f"--fault {text!r}: unknown kind {kind!r} (one of {', '.join(KINDS)})")
+    values: dict[str, str] = {}
+    for item in filter(None, (i.strip() for i in rest.split(","))):
+        key, sep, value = item.partition("=")
+        key = key.strip().lower()
+        if not sep or not value.strip():
+            raise ConfigError(f"--fault {text!r}: expected KEY=VALUE, got {item!r}")
+        if key not in _KEYS[kind]:
+            raise ConfigError(f"--fault {text!r}: {kind} takes {', '.join(sorted(_KEYS[kind]))}"
+                              f", not {key!r}")
+        values[key] = value.strip()
+    missing = _REQUIRED.get(kind, frozenset()) - set(values)
+    if missing:
+        raise ConfigError(f"--fault {text!r}: {kind} needs {', '.join(sorted(missing))}")
+    fields: dict[str, object] = {}
+    for key, value in values.items():
+        if key == "id":
+            fields["ids"] = _ids(kind, value)
+        elif key == "node":
+            fields["node"] = value
+        elif key == "p":
+            p = _number(kind, key, value)
+            if p > 1:
+                raise ConfigError(f"--fault {text!r}: p={value} is not a probability (0..1)")
+            fields["p"] = p
+        elif key == "at":
+            fields["at_ns"] = seconds_to_ns(_number(kind, key, value), f"--fault {kind} at")
+        elif key == "s":
+            fields["delay_ns"] = seconds_to_ns(_number(kind, key, value), f"--fault {kind} s")
+        elif key == "bits":
+            bits = _number(kind, key, value)
+            if bits != int(bits) or not 1 <= bits <= 64:
+                raise ConfigError(f"--fault {text!r}: bits={value} must be a whole 1..64")
+            fields["bits"] = int(bits)
+        elif key == "rate":
+            rate = _number(kind, key, value)
+            if not 0 < rate <= _MAX_RATE_HZ:
+                raise ConfigError(f"--fault {text!r}: rate={value} must be in (0, "
+                                  f"{_MAX_RATE_HZ:g}] frames/s")
+            fields["rate_hz"] = rate
+        elif key == "dlc":
+            dlc = _number(kind, key, value)
+            if dlc != int(dlc) or dlc > 8:
+                raise ConfigError(f"--fault {text!r}: dlc={value} must be a whole 0..8")
+            fields["dlc"] = int(dlc)
+        elif key == "ext":
+            fields["extended"] = value.lower() in ("1", "true", "yes")
+    at = int(fields.get("at_ns", 0))  # type: ignore[call-overload]
+    if "for" in values:
+        fields["until_ns"] = at + seconds_to_ns(_number(kind, "for", values["for"]),
+                                                f"--fault {kind} for")
+    spec = FaultSpec(text=text.strip(), kind=kind, **fields)  # type: ignore[arg-type]
+    for can_id in spec.ids or ():
+        if can_id > 0x7FF and not spec.extended and kind in ("spoof", "babble"):
+            raise ConfigError(f"--fault {text!r}: ID 0x{can_id:X} needs ext=1 (29 bits)")
+    return spec
+
+
+def parse_faults(texts: Sequence[str]) -> tuple[FaultSpec, ...]:
+    return tuple(parse_fault(t) for t in texts)
+
+
+class FaultLayer:
+    """The faults of one run and their counts. Build with :func:`with_faults`."""
+
+    def __init__(self, specs: Sequence[FaultSpec], seed: int) -> None:
+        self.specs = tuple(specs)
+        self._rngs = [random.Random(f"{seed}:fault:{i}:{s.text}") for i, s in enumerate(specs)]
+        self._frame_specs = [(s, r) for s, r in zip(self.specs, self._rngs, strict=True)
+                             if s.kind in _FRAME_KINDS]
+        self.counts: dict[str, int] = {}
+        self.injector = _Injector(self)
+
+    def summary(self) -> dict[str, object]:
+        return {"specs": [s.text for s in self.specs], "injected": dict(self.counts)}
+
+    def _count(self, spec: FaultSpec, frame: Frame, sender: str, **more: object) -> None:
+        self.counts[spec.kind] = self.counts.get(spec.kind, 0) + 1
+        self.injector.port.event(INJECTOR_NAME, spec.kind, {
+            "spec": spec.text, "can_id": frame.can_id, "sender": sender,
+            "data": frame.data.hex(), **more})
+
+    def outgoing(self, frame: Frame, sender: str, port: NodePort) -> None:
+        """A node sends ``frame`` through ``port``: apply the frame faults, then send."""
+        now = port.now_ns()
+        copies = 1
+        delay = 0
+        for spec, rng in self._frame_specs:
+            if not spec.active(now) or not spec.matches(frame, sender):
+                continue
+            if spec.kind == "silence":
+                self._count(spec, frame, sender)
+                return
+            if spec.p < 1.0 and rng.random() >= spec.p:
+                continue
+            if spec.kind == "drop":
+                self._count(spec, frame, sender)
+                return
+            if spec.kind == "corrupt" and frame.data:
+                data = bytearray(frame.data)
+                for _ in range(spec.bits):
+                    bit = rng.randrange(len(data) * 8)
+                    data[bit // 8] ^= 1 << (bit % 8)
+                self._count(spec, frame, sender, corrupted=bytes(data).hex())
+                frame = frame._replace(data=bytes(data))
+            elif spec.kind == "malformed":
+                n = rng.choice([k for k in range(9) if k != len(frame.data)])
+                cut = (frame.data + bytes(rng.randrange(256) for _ in range(8)))[:n]
+                self._count(spec, frame, sender, dlc=n)
+                frame = frame._replace(data=cut)
+            elif spec.kind == "duplicate":
+                self._count(spec, frame, sender)
+                copies += 1
+            elif spec.kind == "delay":
+                self._count(spec, frame, sender, delay_ns=spec.delay_ns)
+                delay += spec.delay_ns
+        for _ in range(copies):
+            if delay:
+                self.injector.later(now + delay, frame, port)
+            else:
+                port.send(frame)
+
+
+class _FaultyPort:
+    """A node's port with the layer in its send path."""
+
+    __slots__ = ("_inner", "_layer", "_name")
+
+    def __init__(self, inner: NodePort, layer: FaultLayer, name: str) -> None:
+        self._inner, self._layer, self._name = inner, layer, name
+
+    def send(self, frame: Frame) -> None:
+        self._layer.outgoing(frame, self._name, self._inner)
+
+    def arm_timer(self, at_ns: int, tag: str) -> None:
+        self._inner.arm_timer(at_ns, tag)
+
+    def now_ns(self) -> int:
+        return self._inner.now_ns()
+
+    def record(self, topic: str, values: Mapping[str, float]) -> None:
+        self._inner.record(topic, values)
+
+    def event(self, source: str, kind: str, fields: Mapping[str, object]) -> None:
+        self._inner.event(source, kind, fields)
+
+
+class _FaultyNode(Node):
+    """Runs ``inner`` unchanged, its sends through the layer."""
+
+    def __init__(self, inner: Node, layer: FaultLayer) -> None:
+        super().__init__()
+        self.inner, self._layer = inner, layer
+        self.name, self.accepts, self.remote_ok = inner.name, inner.accepts, inner.remote_ok
+
+    def attach(self, port: NodePort) -> None:
+        super().attach(port)
+        self.inner.attach(_FaultyPort(port, self._layer, self.inner.name))
+
+    def start(self, now_ns: int) -> None:
+        self.inner.start(now_ns)
+
+    def deliver(self, frame: Frame, now_ns: int) -> None:
+        self.inner.deliver(frame, now_ns)
+
+    def on_timer(self, tag: str, now_ns: int) -> None:
+        self.inner.on_timer(tag, now_ns)
+
+    def stop(self, now_ns: int) -> None:
+        self.inner.stop(now_ns)
+
+    def summary(self) -> dict[str, object]:
+        return self.inner.summary()
+
+
+_FUZZ_OTHER_SHARE: Final = 0.3  # of fuzz frames on IDs the rig does not use
+
+
+class _Injector(Node):
+    """Sends the injected frames (spoof, babble, fuzz) and the delayed ones."""
+
+    name = INJECTOR_NAME
+
+    def __init__(self, layer: FaultLayer) -> None:
+        super().__init__()
+        self._layer = layer
+        self._held: dict[str, tuple[Frame, NodePort]] = {}
+        self._n = 0
+        self._babble: dict[int, Frame] = {}
+
+    def later(self, at_ns: int, frame: Frame, port: NodePort) -> None:
+        self._n += 1
+        tag = f"held:{self._n}"
+        self._held[tag] = (frame, port)
+        self.port.arm_timer(at_ns, tag)
+
+    def start(self, now_ns: int) -> None:
+        for i, spec in enumerate(self._layer.specs):
+            if spec.kind in ("spoof", "babble", "fuzz"):
+                self.port.arm_timer(max(now_ns, spec.at_ns), f"inject:{i}")
+
+    def on_timer(self, tag: str, now_ns: int) -> None:
+        what, _, key = tag.partition(":")
+        if what == "held":
+            frame, port = self._held.pop(tag)
+            port.send(frame)
+            return
+        i = int(key)
+        spec, rng = self._layer.specs[i], self._layer._rngs[i]
+        if not spec.active(now_ns):
+            return
+        frame = self._make(i, spec, rng)
+        self._layer._count(spec, frame, self.name, extended=frame.is_extended,
+                           remote=frame.is_remote)
+        self.port.send(frame)
+        period = NS / spec.rate_hz
+        step = rng.uniform(0.0, 2.0 * period) if spec.kind == "fuzz" else period
+        self.port.arm_timer(now_ns + max(1, round(step)), tag)
+
+    def _make(self, i: int, spec: FaultSpec, rng: random.Random) -> Frame:
+        if spec.kind == "babble" and i in self._babble:
+            return self._babble[i]
+        if spec.kind == "fuzz":
+            extended = rng.random() < 0.1
+            if rng.random() < _FUZZ_OTHER_SHARE or extended:
+                can_id = rng.randrange(1 << (29 if extended else 11))
+            else:
+                can_id = int(rng.choice(list(RIG_LENGTHS)))
+            n = rng.randrange(9)
+            remote = rng.random() < 0.1
+            return Frame(can_id, b"" if remote else rng.randbytes(n), extended, remote)
+        ids = sorted(spec.ids or ())
+        can_id = ids[0] if len(ids) == 1 else rng.choice(ids)
+        n = spec.dlc if spec.dlc is not None else RIG_LENGTHS.get(can_id, 8)
+        frame = Frame(can_id, rng.randbytes(n), spec.extended)
+        if spec.kind == "babble":
+            self._babble[i] = frame
+        return frame
+
+    def summary(self) -> dict[str, object]:
+        return self._layer.summary()
+
+
+def with_faults(nodes: Sequence[Node], rig: RigConfig
+                ) -> tuple[list[Node], FaultLayer | None]:
+    """``nodes`` with ``rig.faults`` applied (the list to run, and the layer), or as they are.
+
+    Raises ConfigError for a bad spec or a ``node=`` that names no node.
+    """
+    if not rig.faults:
+        return list(nodes), None
+    specs = parse_faults(rig.faults)
+    names = {n.name for n in nodes}
+    for spec in specs:
+        if spec.node is not None and spec.node not in names:
+            raise ConfigError(f"--fault {spec.text!r}: no node {spec.node!r} "
+                              f"(nodes: {', '.join(sorted(names))})")
+    layer = FaultLayer(specs, rig.seed)
+    return [*(_FaultyNode(n, layer) for n in nodes), layer.injector], layer
+
+
+__all__ = ["KINDS", "FaultLayer", "FaultSpec", "parse_fault", "parse_faults",
+           "with_faults"]
