@@ -21,7 +21,8 @@ duplicate  sends a frame twice                                p, id, node, at, f
 malformed  sends a frame with another DLC (cut or padded)     p, id, node, at, for
 silence    the node's frames are lost (it stops)              NODE, at, for
 spoof      frames with random payloads on ``id`` at ``rate``  ID, RATE, dlc, ext, at, for
-babble     a flood of one fixed frame on ``id`` at ``rate``   ID, RATE, dlc, ext, at, for
+babble     a flood of one fixed frame on ``id`` at ``rate``   ID, RATE, dlc, data, ext, at,
+           (``data``: its payload in hex, else random)        for
 fuzz       random frames (rig IDs and others, any DLC,        RATE, at, for
            some RTR or 29-bit) at ``rate`` on average
 =========  =================================================  ==============================
@@ -56,7 +57,7 @@ _KEYS: Final[dict[str, frozenset[str]]] = {
     "malformed": frozenset({"p", "id", "node", "at", "for"}),
     "silence": frozenset({"node", "at", "for"}),
     "spoof": frozenset({"id", "rate", "dlc", "ext", "at", "for"}),
-    "babble": frozenset({"id", "rate", "dlc", "ext", "at", "for"}),
+    "babble": frozenset({"id", "rate", "dlc", "data", "ext", "at", "for"}),
     "fuzz": frozenset({"rate", "at", "for"}),
 }
 _REQUIRED: Final[dict[str, frozenset[str]]] = {
@@ -91,6 +92,7 @@ class FaultSpec:
     bits: int = 1
     rate_hz: float = 0.0
     dlc: int | None = None
+    data: bytes | None = None
     extended: bool = False
 
     def active(self, now_ns: int) -> bool:
@@ -175,6 +177,14 @@ def parse_fault(text: str) -> FaultSpec:
             if dlc != int(dlc) or dlc > 8:
                 raise ConfigError(f"--fault {text!r}: dlc={value} must be a whole 0..8")
             fields["dlc"] = int(dlc)
+        elif key == "data":
+            try:
+                payload = bytes.fromhex(value)
+            except ValueError as exc:
+                raise ConfigError(f"--fault {text!r}: data={value!r} is not hex") from exc
+            if len(payload) > 8:
+                raise ConfigError(f"--fault {text!r}: data has {len(payload)} bytes, max 8")
+            fields["data"] = payload
         elif key == "ext":
             fields["extended"] = value.lower() in ("1", "true", "yes")
     at = int(fields.get("at_ns", 0))  # type: ignore[call-overload]
@@ -364,7 +374,8 @@ class _Injector(Node):
         ids = sorted(spec.ids or ())
         can_id = ids[0] if len(ids) == 1 else rng.choice(ids)
         n = spec.dlc if spec.dlc is not None else RIG_LENGTHS.get(can_id, 8)
-        frame = Frame(can_id, rng.randbytes(n), spec.extended)
+        payload = spec.data if spec.data is not None else rng.randbytes(n)
+        frame = Frame(can_id, payload, spec.extended)
         if spec.kind == "babble":
             self._babble[i] = frame
         return frame

@@ -151,6 +151,7 @@ class ControllerNode(Node):
 
     def _send_command(self, controlword: int, torque_permille: int) -> None:
         self._controlword = controlword
+        self.commands += 1
         data = encode_rpdo1(controlword, torque_permille)
         self.sent[data] += 1
         self.port.send(Frame(int(CobId.DRIVE_RPDO1), data))
@@ -183,7 +184,6 @@ class ControllerNode(Node):
             if stop is not None:
                 self.port.event(self.name, "safe stop", stop)
         if sup.stopped and not sup.may_resume():
-            self.commands += 1
             self._send_command(_QUICK_STOP, 0)
             self.command_sent(0.0)
             return
@@ -198,7 +198,6 @@ class ControllerNode(Node):
         elif force > limit or force < -limit:
             force = limit if force > 0 else -limit
             self.saturated += 1
-        self.commands += 1
         self._send_command(self._controlword, self._to_torque(force))
         self.port.record("/controller/command", {
             "x": x[0], "theta1": x[1], "theta2": x[2], "dx": x[3], "dtheta1": x[4],

@@ -191,9 +191,11 @@ def test_drive_quick_stops_when_the_controller_heartbeat_stops(rig_plant: Plant,
                           _ControllerThatDies(rig, CONTROLLER)])
         master.run(2_000_000_000)
     emcy = [tf for tf in read_frames(log) if tf.frame.can_id == CobId.DRIVE_EMCY]
-    assert len(emcy) == 1 and decode_emcy(emcy[0].frame.data)[0] == EmcyCode.HEARTBEAT
-    # the last controller heartbeat was at 0.9 s: the drive reacts within timeout + one check
-    assert 0.9 + 0.25 <= emcy[0].tx_ns * 1e-9 <= 0.9 + 0.25 + 0.05 + 1e-9
+    # RPDOs stop with the controller: the RPDO watchdog (3 periods) acts first, long before
+    # the heartbeat consumer (0.25 s), which still reports its loss (torque already off)
+    assert len(emcy) == 1 and decode_emcy(emcy[0].frame.data)[0] == EmcyCode.RPDO_TIMEOUT
+    period = rig.control_period_ns * 1e-9
+    assert emcy[0].tx_ns * 1e-9 - 1.0 <= (rig.rpdo_timeout_periods + 1) * period + 1e-9
     assert drive.summary()["heartbeat_lost"] and not drive.power.torque_enabled
     forces = [m["force_n"] for t, m in read_topic(log, "/plant/state") if t > emcy[0].tx_ns]
     assert forces and all(f == 0.0 for f in forces)
