@@ -94,7 +94,13 @@ trap 'exit 143' TERM
 # The guest runs the rig in real time on one CPU: a host busy with other work starved it into
 # 100+ ms stalls (the pendulum fell), so it gets the CPU first. Only root may raise priority.
 priority=()
-((EUID == 0)) && priority=(nice -n -15)
+if ((EUID == 0)); then
+    case ${DIP_RIG_UML_PRIORITY:-rt} in
+        rt) priority=(chrt --rr 10) ;;
+        nice) priority=(nice -n -15) ;;
+        none) ;;
+    esac
+fi
 set -m
 t0=$EPOCHREALTIME
 LD_PRELOAD=$preload "${priority[@]}" "$uml" mem=1024M root=/dev/root rootfstype=hostfs rootflags=/ rw \
