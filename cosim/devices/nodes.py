@@ -11,10 +11,13 @@ from __future__ import annotations
 import random
 from typing import Protocol
 
+from cosim.devices import device_od
+from cosim.devices.canopen_slave import SDO_RX_BASE, CanOpenSlave
 from rig.bus.frames import Frame
-from rig.bus.node import Node
 from rig.canopen.cia402 import PowerStateMachine
 from rig.canopen.protocol import (
+    DRIVE_EDS_PATH,
+    ENCODER_EDS_PATH,
     HEARTBEAT_BASE,
     CobId,
     EmcyCode,
@@ -22,11 +25,7 @@ from rig.canopen.protocol import (
     NmtState,
     NodeId,
     decode_nmt,
-    decode_rpdo1,
-    encode_drive_tpdo1,
-    encode_drive_tpdo2,
     encode_emcy,
-    encode_encoder_tpdo1,
     encode_heartbeat,
     error_register_for,
 )
@@ -34,7 +33,6 @@ from rig.rig_config import RigConfig
 
 _SYNC, _NMT, _RPDO1 = int(CobId.SYNC), int(CobId.NMT), int(CobId.DRIVE_RPDO1)
 _CONTROLLER_HB = int(CobId.CONTROLLER_HEARTBEAT)
-_DRIVE_TPDO1, _DRIVE_TPDO2 = int(CobId.DRIVE_TPDO1), int(CobId.DRIVE_TPDO2)
 
 
 class PlantAccess(Protocol):
@@ -50,31 +48,49 @@ class PlantAccess(Protocol):
         """Whether the cart rests against an end stop."""
 
 
-class _CanOpenDevice(Node):
-    """NMT slave behaviour shared by the devices: boot-up, heartbeat, start/stop."""
+class _CanOpenDevice(CanOpenSlave):
+    """NMT slave behaviour shared by the devices: boot-up, heartbeat, start/stop, resets.
+
+    The object dictionary, SDO server and PDO mapping are cosim.devices.canopen_slave's.
+    """
 
     node_id: int = 0
 
     def __init__(self, rig: RigConfig) -> None:
-        super().__init__()
+        super().__init__(device_od.defaults(self, rig), rig.heartbeat_period_ns)
         self.rig = rig
         self.nmt_state = NmtState.PRE_OPERATIONAL
         self._hb = Frame(HEARTBEAT_BASE + self.node_id, b"")
+        self._hb_armed = False
 
     def start(self, now_ns: int) -> None:
         self.port.send(self._hb._replace(data=encode_heartbeat(NmtState.BOOT_UP)))
-        self.port.arm_timer(now_ns + self.rig.heartbeat_period_ns, "heartbeat")
+        self.arm_heartbeat(now_ns)
 
     def on_timer(self, tag: str, now_ns: int) -> None:
         if tag == "heartbeat":
-            self.send_heartbeat()
-            self.port.arm_timer(now_ns + self.rig.heartbeat_period_ns, "heartbeat")
+            self._hb_armed = False
+            if self.heartbeat_period_ns:  # 0x1017 = 0: no heartbeat
+                self.send_heartbeat()
+                self.arm_heartbeat(now_ns)
+
+    def arm_heartbeat(self, now_ns: int) -> None:
+        if not self._hb_armed and self.heartbeat_period_ns:
+            self._hb_armed = True
+            self.port.arm_timer(now_ns + self.heartbeat_period_ns, "heartbeat")
 
     def send_heartbeat(self, state: NmtState | None = None) -> None:
         """Report the NMT state (first changed to ``state``, when given) in a heartbeat."""
         if state is not None:
             self.nmt_state = state
         self.port.send(self._hb._replace(data=encode_heartbeat(self.nmt_state)))
+
+    def on_service(self, frame: Frame, now_ns: int) -> None:
+        """A frame that is neither SYNC nor PDO: SDO request or NMT command."""
+        if frame.can_id == SDO_RX_BASE + self.node_id:
+            self.on_sdo(frame.data, now_ns)
+        else:
+            self.handle_nmt(frame.data)
 
     def handle_nmt(self, data: bytes) -> None:
         command, target = decode_nmt(data)
@@ -86,6 +102,12 @@ class _CanOpenDevice(Node):
             self.nmt_state = NmtState.STOPPED
         elif command == NmtCommand.ENTER_PRE_OPERATIONAL:
             self.nmt_state = NmtState.PRE_OPERATIONAL
+        elif command in (NmtCommand.RESET_NODE, NmtCommand.RESET_COMMUNICATION):
+            application = command == NmtCommand.RESET_NODE
+            self.reset_dictionary(application=application)
+            self.send_heartbeat(NmtState.BOOT_UP)  # CiA 301 boot-up, then Pre-operational
+            self.nmt_state = NmtState.PRE_OPERATIONAL
+            self.arm_heartbeat(self.port.now_ns())
 
 
 class SimulatedDrive(_CanOpenDevice):
@@ -93,7 +115,8 @@ class SimulatedDrive(_CanOpenDevice):
 
     name = "drive"
     node_id = NodeId.DRIVE
-    accepts = frozenset({_SYNC, _NMT, _RPDO1, _CONTROLLER_HB})
+    accepts = frozenset({_SYNC, _NMT, _RPDO1, _CONTROLLER_HB, SDO_RX_BASE + NodeId.DRIVE})
+    eds_path = DRIVE_EDS_PATH
 
     def __init__(self, rig: RigConfig, plant: PlantAccess) -> None:
         super().__init__(rig)
@@ -108,6 +131,11 @@ class SimulatedDrive(_CanOpenDevice):
         self._last_controller_hb: int | None = None
         self.commands = 0
         self.heartbeat_lost = False
+        self._x = self._dx = 0.0  # cart position and velocity sampled at the last SYNC
+        self._scaling = s  # with 0x6072 / 0x6076 as written
+        self.cst_selected = True  # 0x6060 = 10
+        self.heartbeat_timeout_ns = rig.heartbeat_timeout_ns  # 0x1016.1 (0: not watched)
+        device_od.wire_drive(self)
 
     def start(self, now_ns: int) -> None:
         super().start(now_ns)
@@ -121,26 +149,32 @@ class SimulatedDrive(_CanOpenDevice):
             if self._latched is not None:
                 self._apply(self._latched)
                 self._latched = None
-            x, _, _, dx, _, _ = self.plant.plant_state()
+            self._x, _, _, self._dx, _, _ = self.plant.plant_state()
             self.power.internal_limit_active = self.plant.at_limit()
-            send = self.port.send
-            send(Frame(_DRIVE_TPDO1, encode_drive_tpdo1(self.power.statusword, self._to_inc(x))))
-            send(Frame(_DRIVE_TPDO2, encode_drive_tpdo2(self._to_inc_s(dx), self._torque)))
+            self.send_tpdos()  # 0x1A00/0x1A01 mappings: statusword, position; velocity, torque
         elif cid == _RPDO1:
-            controlword, target = decode_rpdo1(frame.data)
-            self.commands += 1
-            self.power.apply_controlword(controlword)
-            if self.rig.apply_at_sync:
-                self._latched = target
-            else:
-                self._apply(target)
+            # 0x1600 mapping: controlword, then target torque (device_od.wire_drive's hooks)
+            if self.receive_rpdo(cid, frame.data):
+                self.commands += 1
         elif cid == _CONTROLLER_HB:
             self._last_controller_hb = now_ns
         else:
-            self.handle_nmt(frame.data)
+            self.on_service(frame, now_ns)
+
+    def power_controlword(self, controlword: int) -> None:
+        """0x6040 written (RPDO or SDO)."""
+        self.power.apply_controlword(controlword)
+
+    def target_torque(self, target: int) -> None:
+        """0x6071 written (RPDO or SDO): latched to the next SYNC (RPDO1 types 0..240)."""
+        if self.rpdo_synchronous(_RPDO1):
+            self._latched = target
+        else:
+            self._apply(target)
 
     def _apply(self, target_permille: int) -> None:
-        torque = self._saturate(target_permille) if self.power.torque_enabled else 0
+        torque = self._saturate(target_permille) \
+            if self.power.torque_enabled and self.cst_selected else 0
         if torque != self._torque:
             self._torque = torque
             self.plant.set_force(self._to_force(torque))
@@ -149,8 +183,8 @@ class SimulatedDrive(_CanOpenDevice):
         if tag != "watchdog":
             super().on_timer(tag, now_ns)
             return
-        last = self._last_controller_hb
-        if last is None or now_ns - last >= self.rig.heartbeat_timeout_ns:
+        last, timeout = self._last_controller_hb, self.heartbeat_timeout_ns
+        if timeout and (last is None or now_ns - last >= timeout):
             if not self.heartbeat_lost and self.power.torque_enabled:
                 self.heartbeat_lost = True  # the controller is gone: stop pushing the cart
                 code = EmcyCode.HEARTBEAT
@@ -173,25 +207,27 @@ class SimulatedEncoder(_CanOpenDevice):
     "relative"`` it measures theta2 - theta1, as a real one would.
     """
 
-    accepts = frozenset({_SYNC, _NMT})
+    eds_path = ENCODER_EDS_PATH
 
     def __init__(self, rig: RigConfig, plant: PlantAccess, *, upper: bool) -> None:
         self.node_id = NodeId.ENC_UPPER if upper else NodeId.ENC_LOWER
         self.name = "encoder_upper" if upper else "encoder_lower"
+        self.accepts = frozenset({_SYNC, _NMT, SDO_RX_BASE + self.node_id})
         super().__init__(rig)
         self.plant = plant
         self._upper = upper
         self._relative = upper and rig.upper_encoder == "relative"
-        self._tpdo = int(CobId.ENC_UPPER_TPDO1 if upper else CobId.ENC_LOWER_TPDO1)
         s = rig.scaling
         self._counts, self._counts_s = s.angle_to_counts, s.angular_velocity_to_counts
         self._noise = rig.encoder_noise_counts
         # one stream per node, derived from the run's seed: reproducible and independent
         self._rng = random.Random(f"{rig.seed}:{self.name}")
+        self._sample = (0, 0)  # position and speed counts sampled at the last SYNC
+        device_od.wire_encoder(self)
 
     def on_frame(self, frame: Frame, now_ns: int) -> None:
         if frame.can_id != _SYNC:
-            self.handle_nmt(frame.data)
+            self.on_service(frame, now_ns)
             return
         if self.nmt_state != NmtState.OPERATIONAL:
             return
@@ -203,5 +239,5 @@ class SimulatedEncoder(_CanOpenDevice):
         if self._noise:
             angle += self._rng.gauss(0.0, self._noise) / self.rig.scaling.angle_counts_per_rev \
                 * 6.283185307179586
-        self.port.send(Frame(self._tpdo, encode_encoder_tpdo1(self._counts(angle),
-                                                              self._counts_s(rate))))
+        self._sample = (self._counts(angle), self._counts_s(rate))
+        self.send_tpdos()  # 0x1A00 mapping: position value 0x6004, speed 0x6030.1

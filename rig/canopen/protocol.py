@@ -31,6 +31,7 @@ from rig.errors import ConfigError, ProtocolError
 
 DBC_PATH: Final = Path(__file__).with_name("canopen.dbc")
 DRIVE_EDS_PATH: Final = Path(__file__).with_name("drive.eds")
+ENCODER_EDS_PATH: Final = Path(__file__).with_name("encoder.eds")
 
 # COB-ID = function code + node id (CiA 301 pre-defined connection set).
 EMCY_BASE: Final = 0x080
