@@ -14,13 +14,13 @@ import os
 import sys
 from collections.abc import Callable, Mapping, Sequence
 
-from rig.cli import model, paper, realtime, replay, simulate, tune
+from rig.cli import bringup, model, paper, realtime, replay, simulate, tune
 from rig.errors import RigError
 
 Handler = Callable[[argparse.Namespace], int]
 
 # The commands, in the order --help lists them: each module's add_parsers and HANDLERS.
-_MODULES = (model, simulate, realtime, tune, replay, paper)
+_MODULES = (model, simulate, realtime, tune, replay, paper, bringup)
 COMMANDS: Mapping[str, Handler] = {name: fn for m in _MODULES for name, fn in m.HANDLERS.items()}
 
 

@@ -1,0 +1,374 @@
+"""The rig's CANopen master bring-up: configure the drive and encoders the rig needs, start them.
+
+Any CiA 402 drive and CiA 406 encoders on any python-can bus, through the ``canopen`` library
+(SDO client, NMT master). Per node, in this order, nothing written before every node passed
+the checks:
+
+1. boot: NMT reset communication, wait for the boot-up message (``wait_boot``: a node that is
+   powering up sends it by itself);
+2. identify: 0x1000 device type (profile 402 for the drive, 406 for the encoders), 0x1018
+   identity; the drive's 0x6502 supported drive modes must include cyclic synchronous torque;
+   0x6076 rated torque;
+3. configure (:func:`plan`): the PDOs of ``rig.canopen.protocol`` (RPDO1 controlword + target
+   torque; TPDO1 statusword + position, TPDO2 velocity + torque; encoder TPDO1 position +
+   speed) by the CiA 301 procedure, every other PDO the EDS lists disabled, SYNC transmission
+   type 1 for the TPDOs, heartbeat producer 0x1017 and the drive's consumer 0x1016.1 (the
+   controller's heartbeat), 0x6060 = 10 (checked in 0x6061), 0x6072 from the rig's torque limit;
+4. NMT start of the configured nodes.
+
+Errors (:class:`BringupError`): a missing required object (named), a wrong profile, no CST, an
+SDO abort (object, value, abort code) or timeout: one line each, and no node is started.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from rig.canopen.protocol import (
+    DRIVE_EDS_PATH,
+    ENCODER_EDS_PATH,
+    CobId,
+    NmtCommand,
+    NodeId,
+)
+from rig.errors import RigError
+from rig.rig_config import RigConfig
+
+if TYPE_CHECKING:
+    import canopen
+
+CST_MODE = 10
+CST_BIT = 1 << (CST_MODE - 1)  # 0x6502 bit 9
+PDO_INVALID = 1 << 31
+PROFILE = {"drive": 402, "encoder": 406}
+MODE_NAMES = {1: "PP", 2: "VL", 3: "PV", 4: "TQ", 6: "HM", 7: "IP", 8: "CSP", 9: "CSV",
+              10: "CST"}
+# name, objects every device of the role needs (beyond its PDO parameters)
+REQUIRED = {
+    "drive": {0x1000: "device type", 0x1018: "identity", 0x1016: "consumer heartbeat time",
+              0x1017: "producer heartbeat time", 0x6502: "supported drive modes",
+              0x6060: "modes of operation", 0x6061: "modes of operation display",
+              0x6072: "max torque", 0x6076: "motor rated torque", 0x6040: "controlword",
+              0x6041: "statusword", 0x6064: "position actual value",
+              0x606C: "velocity actual value", 0x6071: "target torque",
+              0x6077: "torque actual value"},
+    "encoder": {0x1000: "device type", 0x1018: "identity", 0x1017: "producer heartbeat time",
+                0x6004: "position value", 0x6030: "speed value"},
+}
+OPTIONAL = {"drive": {0x608F: "position encoder resolution", 0x6091: "gear ratio",
+                      0x605A: "quick stop option code", 0x6007: "abort connection option code"},
+            "encoder": {0x6001: "measuring units per revolution"}}
+
+
+class BringupError(RigError):
+    """Bring-up refused or failed; the message is one line naming node and object."""
+
+
+@dataclass(frozen=True)
+class Pdo:
+    """A PDO the rig needs: communication parameter index, COB-ID, type, mapping entries."""
+
+    comm: int
+    cob_id: int
+    transmission_type: int
+    entries: tuple[int, ...]  # index << 16 | sub << 8 | bits
+
+    @property
+    def name(self) -> str:
+        kind = "RPDO" if self.comm < 0x1800 else "TPDO"
+        return f"{kind}{(self.comm & 0x1FF) + 1}"
+
+
+def rig_pdos(role: str, node_id: int, rig: RigConfig) -> tuple[Pdo, ...]:
+    """The PDOs of rig.canopen.protocol (and canopen.dbc) for a node of ``role``."""
+    if role == "drive":
+        return (
+            Pdo(0x1400, CobId.DRIVE_RPDO1, 1 if rig.apply_at_sync else 255,
+                (0x60400010, 0x60710010)),
+            Pdo(0x1800, CobId.DRIVE_TPDO1, 1, (0x60410010, 0x60640020)),
+            Pdo(0x1801, CobId.DRIVE_TPDO2, 1, (0x606C0020, 0x60770010)),
+        )
+    cob = CobId.ENC_LOWER_TPDO1 if node_id == NodeId.ENC_LOWER else CobId.ENC_UPPER_TPDO1
+    return (Pdo(0x1800, cob, 1, (0x60040020, 0x60300120)),)
+
+
+@dataclass(frozen=True)
+class Write:
+    """One SDO download of the bring-up."""
+
+    node_id: int
+    index: int
+    subindex: int
+    value: int
+    what: str
+
+    def line(self) -> str:
+        return (f"node {self.node_id}: write 0x{self.index:04X}:{self.subindex:02X} = "
+                f"0x{self.value:X} ({self.value})  {self.what}")
+
+
+@dataclass
+class DeviceReport:
+    node_id: int
+    role: str
+    eds: str
+    device_type: int | None = None
+    identity: dict[str, int] = field(default_factory=dict)
+    supported_modes: list[str] = field(default_factory=list)
+    rated_torque_mnm: int | None = None
+    mode_display: int | None = None
+    written: list[dict[str, Any]] = field(default_factory=list)
+    missing: list[str] = field(default_factory=list)
+
+
+@dataclass
+class BringupReport:
+    devices: list[DeviceReport]
+    dry_run: bool
+    started: bool = False
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def role_of(node_id: int) -> str:
+    return "drive" if node_id == NodeId.DRIVE else "encoder"
+
+
+def default_eds(node_id: int) -> Path:
+    return DRIVE_EDS_PATH if role_of(node_id) == "drive" else ENCODER_EDS_PATH
+
+
+def _describe(index: int) -> str:
+    for table in (*REQUIRED.values(), *OPTIONAL.values()):
+        if index in table:
+            return table[index]
+    if 0x1400 <= index <= 0x1BFF:
+        kind = ("RPDO" if index < 0x1800 else "TPDO") + str((index & 0x1FF) + 1)
+        return kind + (" mapping" if index & 0x200 else " communication parameter")
+    return "object"
+
+
+def check_dictionary(od: canopen.ObjectDictionary, node_id: int, role: str) -> list[str]:
+    """Raise for the first required object the EDS lacks; the optional ones it lacks."""
+    needed = dict(REQUIRED[role])
+    for pdo in rig_pdos(role, node_id, RigConfig()):
+        needed.setdefault(pdo.comm, _describe(pdo.comm))
+        needed.setdefault(pdo.comm + 0x200, _describe(pdo.comm + 0x200))
+    for index, name in needed.items():
+        if index not in od:
+            raise BringupError(f"node {node_id}: the {role} lacks required object "
+                               f"0x{index:04X} ({name})")
+    for pdo in rig_pdos(role, node_id, RigConfig()):
+        mapping = od[pdo.comm + 0x200]
+        for sub in range(1, len(pdo.entries) + 1):
+            if sub not in mapping:
+                raise BringupError(f"node {node_id}: the {role} lacks required object "
+                                   f"0x{pdo.comm + 0x200:04X}:{sub:02X} ({pdo.name} mapping "
+                                   f"entry {sub}: needs {len(pdo.entries)} entries)")
+        if 2 not in od[pdo.comm]:
+            raise BringupError(f"node {node_id}: the {role} lacks required object "
+                               f"0x{pdo.comm:04X}:02 ({pdo.name} transmission type)")
+    return [f"0x{i:04X} ({name})" for i, name in OPTIONAL[role].items() if i not in od]
+
+
+def plan(od: canopen.ObjectDictionary, node_id: int, role: str, rig: RigConfig,
+         rated_torque_mnm: int | None) -> list[Write]:
+    """The SDO downloads that configure a node for the rig, in order."""
+    writes: list[Write] = []
+
+    def w(index: int, sub: int, value: int, what: str) -> None:
+        writes.append(Write(node_id, index, sub, value, what))
+
+    wanted = {pdo.comm: pdo for pdo in rig_pdos(role, node_id, rig)}
+    for comm in [*range(0x1400, 0x1600), *range(0x1800, 0x1A00)]:
+        if comm not in od:
+            continue
+        pdo = wanted.get(comm)
+        name = _describe(comm).split()[0]
+        cob_now = od[comm][1].default if 1 in od[comm] else None
+        if pdo is None:
+            if cob_now is not None:
+                w(comm, 1, (cob_now or 0) | PDO_INVALID, f"{name}: disabled (the rig does not "
+                                                         "use it)")
+            continue
+        w(comm, 1, pdo.cob_id | PDO_INVALID, f"{name}: invalid while it is mapped")
+        w(comm, 2, pdo.transmission_type,
+          f"{name}: transmission type " + ("SYNC" if pdo.transmission_type <= 240 else
+                                           "asynchronous (applied on reception)"))
+        w(comm + 0x200, 0, 0, f"{name}: mapping off")
+        for sub, entry in enumerate(pdo.entries, 1):
+            w(comm + 0x200, sub, entry,
+              f"{name}: maps 0x{entry >> 16:04X}:{(entry >> 8) & 0xFF:02X} "
+              f"({_describe(entry >> 16)}, {entry & 0xFF} bits)")
+        w(comm + 0x200, 0, len(pdo.entries), f"{name}: {len(pdo.entries)} objects mapped")
+        w(comm, 1, pdo.cob_id, f"{name}: valid on COB-ID 0x{pdo.cob_id:03X}")
+    w(0x1017, 0, round(rig.heartbeat_period_ns / 1e6), "producer heartbeat time, ms")
+    if role == "drive":
+        timeout_ms = round(rig.heartbeat_timeout_ns / 1e6)
+        w(0x1016, 1, NodeId.CONTROLLER << 16 | timeout_ms,
+          f"consumer heartbeat: controller (node 0x{NodeId.CONTROLLER:02X}), {timeout_ms} ms")
+        w(0x6060, 0, CST_MODE, "modes of operation: cyclic synchronous torque")
+        s = rig.scaling
+        max_torque_mnm = s.max_torque_permille * s.rated_torque_mnm / 1000
+        rated = rated_torque_mnm or s.rated_torque_mnm
+        w(0x6072, 0, round(max_torque_mnm * 1000 / rated),
+          f"max torque, per mille of 0x6076 = {rated} mN m (the rig's limit: "
+          f"{max_torque_mnm / 1000:g} N m)")
+    return writes
+
+
+# ---- on the bus -----------------------------------------------------------------------------
+
+def _sdo_error(node_id: int, action: str, exc: Exception) -> BringupError:
+    from canopen.sdo import SdoAbortedError
+
+    if isinstance(exc, SdoAbortedError):
+        return BringupError(f"node {node_id}: {action} refused: SDO abort 0x{exc.code:08X} "
+                            f"({exc})")
+    return BringupError(f"node {node_id}: {action}: no SDO response ({exc})")
+
+
+class _Node:
+    """One remote node during bring-up: SDO through the library, boot-up seen by heartbeat."""
+
+    def __init__(self, network: canopen.Network, node_id: int, eds: Path) -> None:
+        import canopen
+
+        self.id = node_id
+        self.role = role_of(node_id)
+        self.node = canopen.RemoteNode(node_id, str(eds))
+        network.add_node(self.node)
+        self.booted = threading.Event()
+        self.node.nmt.add_heartbeat_callback(self._heartbeat)
+
+    def _heartbeat(self, state: int) -> None:
+        if state == 0:
+            self.booted.set()
+
+    def read(self, index: int, sub: int = 0, *, required: bool = True) -> int | None:
+        from canopen.objectdictionary import ODVariable
+        from canopen.sdo import SdoAbortedError, SdoCommunicationError
+
+        od = self.node.object_dictionary
+        var = od[index] if isinstance(od[index], ODVariable) else od[index][sub]
+        try:
+            data = self.node.sdo.upload(index, sub)
+        except SdoAbortedError as exc:
+            if exc.code in (0x06020000, 0x06090011) and not required:
+                return None
+            if exc.code in (0x06020000, 0x06090011):
+                raise BringupError(f"node {self.id}: the {self.role} lacks required object "
+                                   f"0x{index:04X}:{sub:02X} ({_describe(index)}): SDO abort "
+                                   f"0x{exc.code:08X}") from exc
+            raise _sdo_error(self.id, f"reading 0x{index:04X}:{sub:02X}", exc) from exc
+        except SdoCommunicationError as exc:
+            raise _sdo_error(self.id, f"reading 0x{index:04X}:{sub:02X} "
+                                      f"({_describe(index)})", exc) from exc
+        return int(var.decode_raw(data))
+
+    def write(self, w: Write) -> None:
+        from canopen.objectdictionary import ODVariable
+        from canopen.sdo import SdoAbortedError, SdoCommunicationError
+
+        od = self.node.object_dictionary
+        var = od[w.index] if isinstance(od[w.index], ODVariable) else od[w.index][w.subindex]
+        try:
+            self.node.sdo.download(w.index, w.subindex, var.encode_raw(w.value))
+        except (SdoAbortedError, SdoCommunicationError) as exc:
+            raise _sdo_error(self.id, f"writing 0x{w.index:04X}:{w.subindex:02X} = "
+                                      f"0x{w.value:X} ({w.what})", exc) from exc
+
+
+def bring_up(network: canopen.Network | None, rig: RigConfig, *,
+             node_ids: Sequence[int] = (NodeId.DRIVE, NodeId.ENC_LOWER, NodeId.ENC_UPPER),
+             eds: dict[int, Path] | None = None, dry_run: bool = False,
+             boot_timeout_s: float = 2.0, sdo_timeout_s: float = 0.5,
+             mode_timeout_s: float = 1.0, wait_boot: bool = False,
+             progress: Callable[[str], None] | None = None) -> BringupReport:
+    """Bring the nodes up on ``network`` (connected); ``dry_run``: plan from the EDS only,
+    touch no bus (``network`` may be None). Raises :class:`BringupError`."""
+    import canopen
+
+    say = progress or (lambda line: None)
+    files = {nid: Path((eds or {}).get(nid) or default_eds(nid)) for nid in node_ids}
+    reports = {nid: DeviceReport(nid, role_of(nid), str(files[nid])) for nid in node_ids}
+    dictionaries = {}
+    for nid in node_ids:
+        try:
+            dictionaries[nid] = canopen.import_od(str(files[nid]), nid)
+        except Exception as exc:  # the library raises what its parsers raise
+            raise BringupError(f"node {nid}: cannot read EDS {files[nid]}: {exc}") from exc
+        reports[nid].missing = check_dictionary(dictionaries[nid], nid, role_of(nid))
+    if dry_run:
+        for nid in node_ids:
+            for w in plan(dictionaries[nid], nid, role_of(nid), rig, None):
+                reports[nid].written.append(asdict(w))
+        return BringupReport(list(reports.values()), dry_run=True)
+    if network is None:
+        raise BringupError("no bus to bring up on")
+    nodes = {nid: _Node(network, nid, files[nid]) for nid in node_ids}
+    for n in nodes.values():
+        n.node.sdo.RESPONSE_TIMEOUT = sdo_timeout_s
+    # 1. boot
+    if not wait_boot:
+        for n in nodes.values():
+            network.send_message(0, bytes([NmtCommand.RESET_COMMUNICATION, n.id]))
+    deadline = time.monotonic() + boot_timeout_s
+    for n in nodes.values():
+        if not n.booted.wait(max(0.0, deadline - time.monotonic())):
+            raise BringupError(f"node {n.id}: no boot-up message within {boot_timeout_s:g} s "
+                               "(is it powered and on this bus at this bit rate?)")
+        say(f"node {n.id}: booted")
+    # 2. identify and check
+    for n in nodes.values():
+        r = reports[n.id]
+        r.device_type = n.read(0x1000)
+        profile = (r.device_type or 0) & 0xFFFF
+        if profile != PROFILE[n.role]:
+            raise BringupError(f"node {n.id}: device type 0x{r.device_type:08X} is CiA "
+                               f"{profile}, the rig's {n.role} must be CiA {PROFILE[n.role]}")
+        for sub, name in ((1, "vendor_id"), (2, "product_code"), (3, "revision"),
+                          (4, "serial")):
+            if sub in n.node.object_dictionary[0x1018]:
+                value = n.read(0x1018, sub, required=sub == 1)
+                if value is not None:
+                    r.identity[name] = value
+        if n.role == "drive":
+            modes = n.read(0x6502) or 0
+            r.supported_modes = [MODE_NAMES.get(b + 1, f"bit{b}") for b in range(32)
+                                 if modes >> b & 1]
+            if not modes & CST_BIT:
+                raise BringupError(f"node {n.id}: the drive does not support cyclic "
+                                   f"synchronous torque (0x6502 = 0x{modes:08X}: "
+                                   f"{', '.join(r.supported_modes) or 'no modes'})")
+            r.rated_torque_mnm = n.read(0x6076)
+            if not r.rated_torque_mnm:
+                raise BringupError(f"node {n.id}: motor rated torque 0x6076 is 0")
+        say(f"node {n.id}: CiA {profile} {n.role}, identity {r.identity}")
+    # 3. configure
+    for n in nodes.values():
+        r = reports[n.id]
+        for w in plan(dictionaries[n.id], n.id, n.role, rig, r.rated_torque_mnm):
+            n.write(w)
+            r.written.append(asdict(w))
+        if n.role == "drive":
+            end = time.monotonic() + mode_timeout_s
+            while (shown := n.read(0x6061)) != CST_MODE:
+                if time.monotonic() > end:
+                    raise BringupError(f"node {n.id}: modes of operation display 0x6061 = "
+                                       f"{shown}, not {CST_MODE} (CST), {mode_timeout_s:g} s "
+                                       "after 0x6060 = 10")
+                time.sleep(0.01)
+            r.mode_display = shown
+        say(f"node {n.id}: configured ({len(r.written)} SDO writes)")
+    # 4. start
+    for n in nodes.values():
+        network.send_message(0, bytes([NmtCommand.START, n.id]))
+    say("NMT start sent")
+    return BringupReport(list(reports.values()), dry_run=False, started=True)
