@@ -96,7 +96,7 @@ def wire_drive(drive: Any) -> None:
 
     def scaling(**change: float) -> None:
         try:
-            s: Scaling = dataclasses.replace(drive._scaling, **change)  # type: ignore[arg-type]
+            s: Scaling = dataclasses.replace(drive._scaling, **change)
         except ConfigError as exc:
             raise _refuse() from exc
         drive._scaling = s

@@ -144,6 +144,23 @@ def default_eds(node_id: int) -> Path:
     return DRIVE_EDS_PATH if role_of(node_id) == "drive" else ENCODER_EDS_PATH
 
 
+def _variable(od: canopen.ObjectDictionary, index: int, sub: int = 0) -> Any:
+    """The entry (a VAR's own, or a record's / array's sub-index); KeyError when absent."""
+    from canopen.objectdictionary import ODVariable
+
+    obj = od[index]
+    return obj if isinstance(obj, ODVariable) else obj[sub]
+
+
+def _has(od: canopen.ObjectDictionary, index: int, sub: int) -> bool:
+    from canopen.objectdictionary import ODVariable
+
+    if index not in od:
+        return False
+    obj = od[index]
+    return sub == 0 if isinstance(obj, ODVariable) else sub in obj
+
+
 def _describe(index: int) -> str:
     for table in (*REQUIRED.values(), *OPTIONAL.values()):
         if index in table:
@@ -165,13 +182,12 @@ def check_dictionary(od: canopen.ObjectDictionary, node_id: int, role: str) -> l
             raise BringupError(f"node {node_id}: the {role} lacks required object "
                                f"0x{index:04X} ({name})")
     for pdo in rig_pdos(role, node_id, RigConfig()):
-        mapping = od[pdo.comm + 0x200]
         for sub in range(1, len(pdo.entries) + 1):
-            if sub not in mapping:
+            if not _has(od, pdo.comm + 0x200, sub):
                 raise BringupError(f"node {node_id}: the {role} lacks required object "
                                    f"0x{pdo.comm + 0x200:04X}:{sub:02X} ({pdo.name} mapping "
                                    f"entry {sub}: needs {len(pdo.entries)} entries)")
-        if 2 not in od[pdo.comm]:
+        if not _has(od, pdo.comm, 2):
             raise BringupError(f"node {node_id}: the {role} lacks required object "
                                f"0x{pdo.comm:04X}:02 ({pdo.name} transmission type)")
     return [f"0x{i:04X} ({name})" for i, name in OPTIONAL[role].items() if i not in od]
@@ -191,7 +207,7 @@ def plan(od: canopen.ObjectDictionary, node_id: int, role: str, rig: RigConfig,
             continue
         pdo = wanted.get(comm)
         name = _describe(comm).split()[0]
-        cob_now = od[comm][1].default if 1 in od[comm] else None
+        cob_now = _variable(od, comm, 1).default if _has(od, comm, 1) else None
         if pdo is None:
             if cob_now is not None:
                 w(comm, 1, (cob_now or 0) | PDO_INVALID, f"{name}: disabled (the rig does not "
@@ -252,11 +268,9 @@ class _Node:
             self.booted.set()
 
     def read(self, index: int, sub: int = 0, *, required: bool = True) -> int | None:
-        from canopen.objectdictionary import ODVariable
         from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
-        od = self.node.object_dictionary
-        var = od[index] if isinstance(od[index], ODVariable) else od[index][sub]
+        var = _variable(self.node.object_dictionary, index, sub)
         try:
             data = self.node.sdo.upload(index, sub)
         except SdoAbortedError as exc:
@@ -273,11 +287,9 @@ class _Node:
         return int(var.decode_raw(data))
 
     def write(self, w: Write) -> None:
-        from canopen.objectdictionary import ODVariable
         from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
-        od = self.node.object_dictionary
-        var = od[w.index] if isinstance(od[w.index], ODVariable) else od[w.index][w.subindex]
+        var = _variable(self.node.object_dictionary, w.index, w.subindex)
         try:
             self.node.sdo.download(w.index, w.subindex, var.encode_raw(w.value))
         except (SdoAbortedError, SdoCommunicationError) as exc:
@@ -335,7 +347,7 @@ def bring_up(network: canopen.Network | None, rig: RigConfig, *,
                                f"{profile}, the rig's {n.role} must be CiA {PROFILE[n.role]}")
         for sub, name in ((1, "vendor_id"), (2, "product_code"), (3, "revision"),
                           (4, "serial")):
-            if sub in n.node.object_dictionary[0x1018]:
+            if _has(n.node.object_dictionary, 0x1018, sub):
                 value = n.read(0x1018, sub, required=sub == 1)
                 if value is not None:
                     r.identity[name] = value
