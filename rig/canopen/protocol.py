@@ -33,6 +33,7 @@ from rig.errors import ConfigError, FrameLengthError, ProtocolError
 
 DBC_PATH: Final = Path(__file__).with_name("canopen.dbc")
 DRIVE_EDS_PATH: Final = Path(__file__).with_name("drive.eds")
+ENCODER_EDS_PATH: Final = Path(__file__).with_name("encoder.eds")
 
 # COB-ID = function code + node id (CiA 301 pre-defined connection set).
 EMCY_BASE: Final = 0x080
