@@ -41,6 +41,40 @@ class LogInfo:
     bus_bits: int
 
     @property
+    def recovered(self) -> bool:
+        """Written by ``dip-rig log recover`` (a ``recovery`` record)."""
+        return "recovery" in self.metadata
+
+    @property
+    def exit(self) -> str:
+        """How the run ended, by its summary: "ok", "error: ..." or "" (no summary)."""
+        return self.metadata.get("summary", {}).get("log.exit", "")
+
+    @property
+    def failed(self) -> bool:
+        """The run raised or was refused after its log was opened (``log.exit`` not ok)."""
+        return self.exit not in ("", "ok")
+
+    @property
+    def state(self) -> str:
+        """One line: finished, failed, recovered (and what was lost), or not finished."""
+        if self.failed:
+            state = f"run failed ({self.exit})"
+        elif self.finished:
+            state = "finished"
+        elif self.recovered:
+            state = "recovered: the run's writer did not finish it"
+        else:
+            return "not finished (no summary: run dip-rig log recover)"
+        if self.recovered:
+            rec = self.metadata["recovery"]
+            lost = [f"{rec.get('chunks_lost', '0')} damaged chunks",
+                    f"{rec.get('bytes_lost', '?')} bytes"]
+            state += ("; " if self.finished or self.failed else ", ") + (
+                f"recovered from {rec.get('source', '?')}, lost " + ", ".join(lost))
+        return state
+
+    @property
     def duration_ns(self) -> int:
         return self.last_ns - self.first_ns
 
@@ -52,6 +86,8 @@ class LogInfo:
     def as_dict(self) -> dict[str, Any]:
         return {
             "path": self.path, "size_bytes": self.size_bytes, "finished": self.finished,
+            "recovered": self.recovered, "failed": self.failed, "exit": self.exit,
+            "state": self.state,
             "first_ns": self.first_ns, "last_ns": self.last_ns,
             "duration_s": self.duration_ns * 1e-9,
             "channels": {t: {"messages": self.counts.get(t, 0), "encoding": c.message_encoding,

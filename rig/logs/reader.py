@@ -1,14 +1,17 @@
 """Read dip-rig run logs back: frames, topics, metadata, measured latencies, and recovery of a
-log whose writer was killed.
+log whose writer was killed or whose file was damaged.
 
-Every reader here makes one sequential pass from the start of the file and never needs the
-summary or footer, so a log cut short by a SIGKILL reads up to the end of its last complete
-record (chunks are written whole, so that is the last complete chunk). What tells a cut-off
-tail from damage: a record longer than what is left of the file is a cut, unless the file ends
-with the MCAP magic (then it is complete and the length is corrupt); a complete record that
-fails its checksum (chunk codec or CRC32, data-section CRC32) or does not parse is damage.
-Damage, a file that is not MCAP, and an MCAP file that is not a dip-rig run log raise
-:class:`LogFormatError`, chained to the low-level error.
+Parsing, decompression and CRC checks are mcap's own (:class:`mcap.stream_reader.StreamReader`,
+``breakup_chunk``); this module adds what a run log needs on top. Every reader makes one
+sequential pass from the start of the file and never needs the summary or footer, so a log
+cut short by a SIGKILL reads up to the end of its last complete record (chunks are written
+whole, so that is the last complete chunk). What tells a cut-off tail from damage: a record
+longer than what is left of the file is a cut, unless the file ends with the MCAP magic (then
+it is complete and the length is corrupt); a complete record that fails its checksum (chunk
+CRC32 or codec checksum, data-section CRC32) or does not parse is damage. Damage, a file that
+is not MCAP, and an MCAP file that is not a dip-rig run log raise :class:`LogFormatError`,
+chained to the low-level error. :func:`recover` instead keeps every chunk that passes its
+checks and drops only the damaged ones.
 """
 
 from __future__ import annotations
@@ -18,25 +21,22 @@ import json
 import math
 import os
 import struct
-import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any, NamedTuple
+
+import zstandard
+from mcap.exceptions import EndOfFile, McapError, RecordLengthLimitExceeded
+from mcap.reader import SeekingReader
+from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
+from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
 from rig.bus.frames import Frame, TimedFrame
 from rig.errors import ConfigError, LogFormatError
 from rig.logs.writer import (
     KIND_KEY,
     MAGIC,
-    OP_CHANNEL,
-    OP_CHUNK,
-    OP_DATA_END,
-    OP_FOOTER,
-    OP_HEADER,
-    OP_MESSAGE,
-    OP_METADATA,
-    OP_SCHEMA,
     PROFILE,
     STATE_FIELDS,
     STATE_ROS1,
@@ -45,14 +45,6 @@ from rig.logs.writer import (
 )
 
 PathLike = str | os.PathLike[str]
-
-_HEAD = struct.Struct("<BQ")
-_MSG = struct.Struct("<HIQQ")
-_U16 = struct.Struct("<H")
-_U32 = struct.Struct("<I")
-_U64 = struct.Struct("<Q")
-#: Opcodes of the MCAP spec that a reader may skip; 0x80-0xFF are private records (skipped too).
-_SKIPPED = frozenset({0x07, 0x08, 0x09, 0x0A, 0x0B, 0x0D, 0x0E})
 
 
 class ChannelInfo(NamedTuple):
@@ -94,100 +86,43 @@ class _Schema(NamedTuple):
 
 _Event = ChannelInfo | _Message | _Metadata
 
-
-class _Parse:
-    """Fields of one record body, read in order; struct.error when they run past its end."""
-
-    __slots__ = ("at", "buf")
-
-    def __init__(self, buf: bytes) -> None:
-        self.buf = buf
-        self.at = 0
-
-    def u16(self) -> int:
-        (v,) = _U16.unpack_from(self.buf, self.at)
-        self.at += 2
-        return int(v)
-
-    def u32(self) -> int:
-        (v,) = _U32.unpack_from(self.buf, self.at)
-        self.at += 4
-        return int(v)
-
-    def u64(self) -> int:
-        (v,) = _U64.unpack_from(self.buf, self.at)
-        self.at += 8
-        return int(v)
-
-    def raw(self, n: int) -> bytes:
-        if self.at + n > len(self.buf):
-            raise struct.error(f"a field of {n} bytes runs past the end of its record")
-        out = self.buf[self.at:self.at + n]
-        self.at += n
-        return out
-
-    def string(self) -> str:
-        return self.raw(self.u32()).decode()
-
-    def str_map(self) -> dict[str, str]:
-        length = self.u32()
-        end = self.at + length
-        out: dict[str, str] = {}
-        while self.at < end:
-            key = self.string()
-            out[key] = self.string()
-        if self.at != end:
-            raise struct.error("a map runs past its declared length")
-        return out
-
-
-def _parse_errors() -> tuple[type[Exception], ...]:
-    errors: list[type[Exception]] = [struct.error, UnicodeDecodeError, ValueError, KeyError,
-                                     IndexError, TypeError]
-    try:
-        import zstandard
-
-        errors.append(zstandard.ZstdError)
-    except ImportError:  # pragma: no cover - mcap depends on zstandard
-        pass
-    errors.append(RuntimeError)  # lz4.frame reports corrupt data as RuntimeError
-    return tuple(errors)
-
-
-_PARSE_ERRORS = _parse_errors()
-
-
-def _decompress(compression: str, data: bytes, size: int) -> bytes:
-    if compression == "":
-        return data
-    if compression == "zstd":
-        import zstandard
-
-        return bytes(zstandard.ZstdDecompressor().decompress(data, max_output_size=size))
-    if compression == "lz4":
-        import lz4.frame
-
-        return bytes(lz4.frame.decompress(data))
-    raise ValueError(f"unsupported chunk compression {compression!r}")
+#: What mcap's record parsers and codecs raise on bytes that do not parse.
+_PARSE_ERRORS: tuple[type[Exception], ...] = (
+    McapError, struct.error, UnicodeDecodeError, ValueError, KeyError, IndexError, TypeError,
+    RuntimeError,  # lz4.frame reports corrupt data as RuntimeError
+    zstandard.ZstdError,
+)
+_CUT_ERRORS = (EndOfFile, RecordLengthLimitExceeded)
 
 
 class _Scan:
-    """One pass over a log in file order, yielding channels, messages and metadata.
+    """One pass over a log in file order, on mcap's :class:`StreamReader`, yielding channels,
+    messages and metadata.
 
     After the pass: ``complete`` (the data section ended properly), ``end`` (offset just past
-    the last complete data record), ``size`` and ``chunks`` (complete chunks read).
+    the last complete data record), ``size``, ``chunks`` (chunks read whole and valid).
+
+    ``salvage`` (for :func:`recover`): a chunk that fails its CRC, its codec's checksum or
+    does not parse is skipped (``lost_chunks``, ``lost_bytes``) instead of raising, and so is
+    a record whose length is damaged, when the file's summary still says where the next
+    chunk or metadata record starts. The data-section CRC is then not checked: a skipped
+    chunk fails it anyway.
     """
 
-    def __init__(self, path: PathLike, *, messages: bool = True) -> None:
+    def __init__(self, path: PathLike, *, messages: bool = True, salvage: bool = False) -> None:
         self.path = os.fspath(path)
         self.messages = messages
+        self.salvage = salvage
         self.complete = False
         self.end = 0
         self.size = 0
         self.chunks = 0
+        self.lost_chunks = 0
+        self.lost_bytes = 0
         self.channels: dict[int, ChannelInfo] = {}
         self._schemas: dict[int, _Schema] = {}
         self.schemas_by_channel: dict[int, _Schema] = {}
+        self._chunk_starts: list[int] | None = None
 
     def _fail(self, what: str, at: int, exc: BaseException | None = None) -> LogFormatError:
         detail = f": {exc}" if exc is not None else ""
@@ -200,146 +135,154 @@ class _Scan:
             if magic != MAGIC:
                 raise LogFormatError(
                     f"{self.path}: not an MCAP file (it starts with {magic!r}, not {MAGIC!r})")
-            yield from self._records(f, zlib.crc32(magic))
+            f.seek(0)
+            yield from self._records(f)
 
-    def _records(self, f: IO[bytes], crc: int) -> Iterator[_Event]:
-        pos = 8
+    def _stream(self, f: IO[bytes], *, at_start: bool) -> Iterator[Any]:
+        reader = StreamReader(f, skip_magic=not at_start, emit_chunks=True,
+                              validate_crcs=at_start and not self.salvage,
+                              record_size_limit=max(self.size, 1))
+        return iter(reader.records)
+
+    def _records(self, f: IO[bytes]) -> Iterator[_Event]:
+        records = self._stream(f, at_start=True)
         first = True
+        self.end = 8
         while True:
-            head = f.read(9)
-            if len(head) < 9:
-                self._cut(f, pos, "the file ends inside a record header")
+            try:
+                rec = next(records)
+            except StopIteration:
+                self.complete = True
                 return
-            op, length = _HEAD.unpack(head)
-            if length > self.size - pos - 9:
-                self._cut(f, pos, f"a record (opcode 0x{op:02X}) claims {length} bytes")
+            except _CUT_ERRORS as exc:
+                if self._resync(f, records_from=self.end):
+                    records = self._stream(f, at_start=False)
+                    continue
+                self._cut(f, self.end, exc)
                 return
-            body = f.read(length)
-            start, pos = pos, pos + 9 + length
+            except CRCValidationError as exc:
+                raise self._fail("corrupt: data section CRC32 does not match", self.end,
+                                 exc) from exc
+            except _PARSE_ERRORS as exc:
+                if self._resync(f, records_from=self.end):
+                    records = self._stream(f, at_start=False)
+                    continue
+                raise self._fail("corrupt record", self.end, exc) from exc
+            start, self.end = self.end, f.tell()
             if first:
-                self._header(op, body, start)
+                self._header(rec, start)
                 first = False
-            elif op == OP_DATA_END or op == OP_FOOTER:
-                self._data_end(op, body, crc, start)
-                self.end = start
+            elif isinstance(rec, DataEnd | Footer):  # the summary repeats what came before
+                self.complete = True
                 return
-            elif op >= 0x80 or op in _SKIPPED:
-                pass
             else:
                 try:
-                    yield from self._record(op, body)
+                    yield from self._record(rec, start)
                 except LogFormatError:
                     raise
                 except _PARSE_ERRORS as exc:
-                    raise self._fail(f"corrupt record (opcode 0x{op:02X})", start, exc) from exc
-            crc = zlib.crc32(body, zlib.crc32(head, crc))
-            self.end = pos
+                    raise self._fail(f"corrupt record ({type(rec).__name__})", start,
+                                     exc) from exc
 
-    def _cut(self, f: IO[bytes], pos: int, what: str) -> None:
+    def _resync(self, f: IO[bytes], records_from: int) -> bool:
+        """Salvage: seek to the first record the summary names after ``records_from``."""
+        if not self.salvage:
+            return False
+        if self._chunk_starts is None:
+            self._chunk_starts = _summary_record_starts(self.path)
+        later = [at for at in self._chunk_starts if at > records_from]
+        if not later:
+            return False
+        self.lost_chunks += 1
+        self.lost_bytes += later[0] - records_from
+        self.end = later[0]
+        f.seek(later[0])
+        return True
+
+    def _cut(self, f: IO[bytes], pos: int, exc: BaseException) -> None:
         if self.size >= 16:
             f.seek(self.size - 8)
             if f.read(8) == MAGIC:  # a finished file cannot have a cut-off record
-                raise self._fail(f"corrupt: {what}, past the end of a finished file", pos)
-        if self.end == 0:
-            raise self._fail("the file ends before its MCAP header is complete", pos)
+                raise self._fail("corrupt: a record runs past the end of a finished file",
+                                 pos, exc)
+        if pos <= 8:
+            raise self._fail("the file ends before its MCAP header is complete", pos, exc)
         self.complete = False
 
-    def _header(self, op: int, body: bytes, at: int) -> None:
-        if op != OP_HEADER:
-            raise self._fail(f"corrupt: the first record has opcode 0x{op:02X}, not a header", at)
-        try:
-            profile = _Parse(body).string()
-        except _PARSE_ERRORS as exc:
-            raise self._fail("corrupt MCAP header", at, exc) from exc
-        if profile != PROFILE:
+    def _header(self, rec: Any, at: int) -> None:
+        if not isinstance(rec, Header):
+            raise self._fail(
+                f"corrupt: the first record is a {type(rec).__name__}, not a header", at)
+        if rec.profile != PROFILE:
             raise LogFormatError(
                 f"{self.path}: an MCAP file, but not a dip-rig run log "
-                f"(profile {profile!r}, not {PROFILE!r})")
+                f"(profile {rec.profile!r}, not {PROFILE!r})")
 
-    def _data_end(self, op: int, body: bytes, crc: int, at: int) -> None:
-        if op == OP_DATA_END:
+    def _record(self, rec: Any, at: int) -> Iterator[_Event]:
+        if isinstance(rec, Chunk):
+            if not self.messages:
+                self.chunks += 1
+                return
             try:
-                (expected,) = _U32.unpack_from(body)
-            except struct.error as exc:
-                raise self._fail("corrupt data-end record", at, exc) from exc
-            if expected and expected != crc:
-                raise self._fail(
-                    f"corrupt: data section CRC32 is 0x{crc:08X}, the file says "
-                    f"0x{expected:08X}", at)
-        self.complete = True
-
-    def _record(self, op: int, body: bytes) -> Iterator[_Event]:
-        if op == OP_CHUNK:
+                inner = breakup_chunk(rec, validate_crc=True)
+            except _PARSE_ERRORS as exc:
+                if not self.salvage:
+                    raise self._fail("corrupt chunk (CRC, checksum or records)", at,
+                                     exc) from exc
+                self.lost_chunks += 1
+                self.lost_bytes += self.end - at
+                return
             self.chunks += 1
+            for r in inner:
+                yield from self._record(r, at)
+        elif isinstance(rec, Message):
             if self.messages:
-                yield from self._chunk(body)
-        elif op == OP_MESSAGE:
-            if self.messages:
-                yield self._message(body)
-        elif op == OP_SCHEMA:
-            self._schema(body)
-        elif op == OP_CHANNEL:
-            yield self._channel(body)
-        elif op == OP_METADATA:
-            p = _Parse(body)
-            yield _Metadata(p.string(), p.str_map())
-        else:
-            raise ValueError(f"opcode 0x{op:02X} is not an MCAP record of the data section")
+                if rec.channel_id not in self.channels:
+                    raise ValueError(f"a message on channel {rec.channel_id}, never defined")
+                yield _Message(rec.channel_id, rec.sequence, rec.log_time, rec.publish_time,
+                               bytes(rec.data))
+        elif isinstance(rec, Schema):
+            self._schemas[rec.id] = _Schema(rec.id, rec.name, rec.encoding, bytes(rec.data))
+        elif isinstance(rec, Channel):
+            yield self._channel(rec)
+        elif isinstance(rec, Metadata):
+            yield _Metadata(rec.name, dict(rec.metadata))
+        # indexes, statistics, attachments: nothing a reader here needs
 
-    def _schema(self, body: bytes) -> None:
-        p = _Parse(body)
-        schema_id = p.u16()
-        name = p.string()
-        encoding = p.string()
-        self._schemas[schema_id] = _Schema(schema_id, name, encoding, p.raw(p.u32()))
-
-    def _channel(self, body: bytes) -> ChannelInfo:
-        p = _Parse(body)
-        channel_id = p.u16()
-        schema_id = p.u16()
-        topic = p.string()
-        encoding = p.string()
-        metadata = p.str_map()
-        schema = self._schemas.get(schema_id, _Schema(0, "", "", b""))
-        if schema_id and schema_id not in self._schemas:
-            raise ValueError(f"channel {topic!r} refers to schema {schema_id}, never defined")
-        info = ChannelInfo(channel_id, topic, encoding, schema.name, schema.encoding,
-                           schema.data, metadata)
-        self.channels[channel_id] = info
-        self.schemas_by_channel[channel_id] = schema
+    def _channel(self, rec: Channel) -> ChannelInfo:
+        schema = self._schemas.get(rec.schema_id, _Schema(0, "", "", b""))
+        if rec.schema_id and rec.schema_id not in self._schemas:
+            raise ValueError(f"channel {rec.topic!r} refers to schema {rec.schema_id}, "
+                             "never defined")
+        info = ChannelInfo(rec.id, rec.topic, rec.message_encoding, schema.name,
+                           schema.encoding, schema.data, dict(rec.metadata))
+        self.channels[rec.id] = info
+        self.schemas_by_channel[rec.id] = schema
         return info
 
-    def _message(self, body: bytes) -> _Message:
-        channel_id, sequence, log_time, publish_time = _MSG.unpack_from(body)
-        if channel_id not in self.channels:
-            raise ValueError(f"a message on channel {channel_id}, never defined")
-        return _Message(channel_id, sequence, log_time, publish_time, body[22:])
 
-    def _chunk(self, body: bytes) -> Iterator[_Event]:
-        p = _Parse(body)
-        p.u64()
-        p.u64()
-        size = p.u64()
-        crc = p.u32()
-        compression = p.string()
-        data = _decompress(compression, p.raw(p.u64()), size)
-        if len(data) != size:
-            raise ValueError(f"chunk holds {len(data)} bytes, its header says {size}")
-        if crc and zlib.crc32(data) != crc:
-            raise ValueError("chunk CRC32 mismatch")
-        at = 0
-        while at < size:
-            op, length = _HEAD.unpack_from(data, at)
-            rec = data[at + 9:at + 9 + length]
-            if len(rec) != length:
-                raise ValueError("a record runs past the end of its chunk")
-            if op == OP_MESSAGE:
-                yield self._message(rec)
-            elif op == OP_SCHEMA:
-                self._schema(rec)
-            elif op == OP_CHANNEL:
-                yield self._channel(rec)
-            at += 9 + length
+def _summary_record_starts(path: str) -> list[int]:
+    """Where the data section's chunks, metadata records and data-end record start, from the
+    footer and summary of a finished file ([] without them): where a salvaging scan can pick
+    up again after a record whose length is damaged."""
+    try:
+        with open(path, "rb") as f:
+            summary = SeekingReader(f, validate_crcs=True).get_summary()
+            f.seek(-(_FOOTER_RECORD + len(MAGIC)), os.SEEK_END)
+            op, _, summary_start = struct.unpack("<BQQ", f.read(17))
+    except (*_PARSE_ERRORS, OSError):  # no footer, or too short to have one
+        return []
+    if summary is None or op != 0x02:
+        return []
+    starts = [index.chunk_start_offset for index in summary.chunk_indexes]
+    starts += [index.offset for index in summary.metadata_indexes]
+    if summary_start > _DATA_END_RECORD:
+        starts.append(summary_start - _DATA_END_RECORD)
+    return sorted(starts)
+
+
+_FOOTER_RECORD = 1 + 8 + 8 + 8 + 4  # opcode, length, summary start, summary offset start, CRC
+_DATA_END_RECORD = 1 + 8 + 4  # opcode, length, data section CRC
 
 
 def _require_frames(scan: _Scan) -> int:
@@ -510,18 +453,22 @@ class RecoveryReport:
     chunks: int
     metadata_records: int
     bytes_kept: int  # source bytes up to the end of its last complete record
-    bytes_lost: int  # source bytes after that: the cut-off chunk
+    bytes_lost: int  # source bytes after that (the cut-off chunk) and in damaged chunks
+    chunks_lost: int = 0  # damaged chunks (CRC, codec checksum, parse) left out
 
 
 def recover(src: PathLike, dst: PathLike) -> RecoveryReport:
     """Write ``dst``, a complete and indexed log with everything readable in ``src`` (a log
-    whose writer was killed, or any dip-rig log), plus a ``recovery`` metadata record.
+    whose writer was killed, a damaged file, or any dip-rig log), plus a ``recovery`` metadata
+    record.
 
-    Channel, schema ids and message sequence numbers and times are kept as they were.
+    A damaged chunk (one flipped bit fails its CRC32 or its codec's checksum) loses that chunk
+    alone: every other chunk is kept. Channel, schema ids and message sequence numbers and
+    times are kept as they were.
     """
     if Path(src).resolve() == Path(dst).resolve():
         raise ConfigError(f"recover needs a destination other than its source {src}")
-    scan = _Scan(src)
+    scan = _Scan(src, salvage=True)
     out = McapFileWriter(dst, profile=PROFILE)
     messages = frames = metadata = 0
     schema_ids: dict[int, int] = {}
@@ -551,7 +498,9 @@ def recover(src: PathLike, dst: PathLike) -> RecoveryReport:
         report = RecoveryReport(
             source=os.fspath(src), destination=os.fspath(dst), source_complete=scan.complete,
             messages=messages, frames=frames, chunks=scan.chunks, metadata_records=metadata,
-            bytes_kept=scan.end, bytes_lost=scan.size - scan.end if not scan.complete else 0,
+            bytes_kept=scan.end - scan.lost_bytes,
+            bytes_lost=(scan.size - scan.end if not scan.complete else 0) + scan.lost_bytes,
+            chunks_lost=scan.lost_chunks,
         )
         out.add_metadata("recovery", {
             "source": report.source,
@@ -559,6 +508,8 @@ def recover(src: PathLike, dst: PathLike) -> RecoveryReport:
             "messages": str(messages),
             "bytes_kept": str(report.bytes_kept),
             "bytes_lost": str(report.bytes_lost),
+            "chunks": str(report.chunks),
+            "chunks_lost": str(report.chunks_lost),
         })
         out.finish()
     except BaseException:

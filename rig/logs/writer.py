@@ -11,11 +11,13 @@ Layout of a dip-rig log (MCAP profile ``"dip-rig"``; every time is integer ns of
 - metadata records: the run's configuration and provenance, and ``summary`` written by
   :meth:`RunLogWriter.close`.
 
-Why a writer of our own: mcap's ``Writer.add_message`` alone costs 4-5 us per message here,
-more than the rig's hot loop can give. :class:`McapFileWriter` packs each message record with
-one precompiled ``struct`` call and the JSON comes from cached templates; the file is the same
-spec-conformant MCAP (chunks, message indexes, summary, CRCs), which the tests read back with
-mcap's own reader.
+Why a writer of our own: mcap's ``Writer.add_message`` alone costs 5.4 us per message here,
+this writer's 0.95 us (5.7x); the rig's whole hot path (encoding included) is 1.6 us a message
+here against 5.9 us on mcap's writer (3.7x; ``benchmarks/bench_log.py``, mcap 1.6). Reading and
+recovery are on mcap's own readers (rig.logs.reader). :class:`McapFileWriter` packs each
+message record with one precompiled ``struct`` call and the JSON comes from cached templates;
+the file is the same spec-conformant MCAP (chunks, message indexes, summary, CRCs), which the
+tests read back with mcap's own reader.
 
 What a SIGKILL loses: every record reaches the OS with one ``write()`` as soon as it is
 complete (header, schemas, channels and metadata at once; messages when their chunk closes), so
@@ -215,8 +217,11 @@ class McapFileWriter:
     message raise :class:`LogFormatError`; ``OSError`` from the file passes through.
 
     ``chunk_size`` (bytes of uncompressed message records) bounds what a SIGKILL loses: the
-    open chunk. Chunks are guarded by the codec's own checksum (zstd, lz4), or by the MCAP
-    CRC32 when uncompressed; the data section and summary CRCs are always written.
+    open chunk. Every chunk carries the MCAP CRC32 of its records (``chunk_crc``; about 0.1 us
+    a message, benchmarks/bench_log.py), which mcap's readers and ``mcap doctor`` check, and
+    compressed chunks the codec's own checksum too; the data section and summary CRCs are
+    always written. A flipped bit thus fails one chunk, and ``dip-rig log recover`` keeps the
+    others.
     """
 
     def __init__(
@@ -228,12 +233,14 @@ class McapFileWriter:
         compression: Compression = "zstd",
         zstd_level: int = -1,
         library: str | None = None,
+        chunk_crc: bool = True,
     ) -> None:
         if not isinstance(chunk_size, int) or chunk_size <= 0:
             raise ConfigError(f"chunk_size must be a positive number of bytes, not {chunk_size!r}")
         self._compress = _compressor(compression, zstd_level)
         self._compression_name = "" if compression == "none" else compression
         self._chunk_size = chunk_size
+        self._chunk_crc = chunk_crc or compression == "none"
         self._owns_file = isinstance(out, (str, os.PathLike))
         # Unbuffered, so a finished chunk is in the OS (and survives SIGKILL) once written.
         self._fh: IO[bytes] = (
@@ -404,7 +411,7 @@ class McapFileWriter:
         t_min = min(min(v[0::2]) for v in idx.values() if v)
         t_max = max(max(v[0::2]) for v in idx.values() if v)
         comp = self._compress(data)
-        crc = zlib.crc32(data) if not self._compression_name else 0
+        crc = zlib.crc32(data) if self._chunk_crc else 0
         chunk = _record(
             OP_CHUNK,
             struct.pack("<QQQI", t_min, t_max, len(data), crc) + _str(self._compression_name)
@@ -488,7 +495,6 @@ def _compressor(compression: str, zstd_level: int) -> Any:
     if compression == "zstd":
         import zstandard
 
-        # The codec's checksum guards the chunk, so the MCAP CRC32 (slower) is left at 0.
         return zstandard.ZstdCompressor(
             level=zstd_level, write_checksum=True, write_content_size=True).compress
     if compression == "lz4":
@@ -606,9 +612,22 @@ class RunLogWriter(McapFileWriter):
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
-        if exc_type is not None:
-            self._exit = f"error: {exc_type.__name__}: {exc}"
+        if exc is not None:
+            self.fail(exc)
         self.close()
+
+    def fail(self, reason: BaseException | str) -> None:
+        """Mark the run failed: :meth:`close` then writes ``log.exit`` = ``"error: ..."``
+        (the exception's type and message, or ``reason``), and ``dip-rig log info`` says so.
+        A run that raised or was refused after its log was opened must call it."""
+        if isinstance(reason, BaseException):
+            reason = f"{type(reason).__name__}: {reason}"
+        self._exit = f"error: {reason}"
+
+    @property
+    def failed(self) -> bool:
+        """Whether :meth:`fail` was called (or the ``with`` block raised)."""
+        return self._exit != "ok"
 
     # -- hot path: no helper calls, cached templates, one struct call per record -------------
 
@@ -749,7 +768,8 @@ class RunLogWriter(McapFileWriter):
 
         ``summary`` values that are not str are stored as JSON text. The record also holds
         ``log.messages``, ``log.frames``, ``log.states``, ``log.first_ns``, ``log.last_ns``
-        (log times, ns) and ``log.exit`` ("ok", or the exception that ended the ``with``).
+        (log times, ns) and ``log.exit`` ("ok", or ``"error: ..."``: the exception that ended
+        the ``with``, or what :meth:`fail` was given).
         """
         if self._finished:
             return

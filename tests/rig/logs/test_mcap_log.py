@@ -446,3 +446,59 @@ def test_an_absent_topic_raises_log_format_error(
         run: tuple[Path, list[TimedFrame], list[State]]) -> None:
     with pytest.raises(LogFormatError, match="no topic"):
         list(mcap_read.read_topic(run[0], "/absent"))
+
+
+# -- a flipped bit loses one chunk, no more -------------------------------------------------
+
+def _chunks_by_mcap(path: Path) -> list[tuple[int, int, list[tuple[int, int]]]]:
+    """(start offset, record length, [(channel, sequence) of its messages]) of every chunk,
+    by mcap's own readers on the intact file: independent of rig.logs.reader."""
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import breakup_chunk
+
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    out = []
+    for index in summary.chunk_indexes:
+        with open(path, "rb") as f:
+            f.seek(index.chunk_start_offset)
+            (chunk,) = [r for r in StreamReader(f, skip_magic=True, emit_chunks=True).records
+                        if isinstance(r, Chunk)][:1]
+        msgs = [(r.channel_id, r.sequence) for r in breakup_chunk(chunk, validate_crc=True)
+                if isinstance(r, Message)]
+        out.append((index.chunk_start_offset, index.chunk_length, msgs))
+    return out
+
+
+@pytest.mark.parametrize("where", ["payload", "length"])
+@pytest.mark.parametrize("which", ["middle", "last"])
+def test_recover_keeps_every_chunk_but_the_one_with_a_flipped_bit(
+        run: tuple[Path, list[TimedFrame], list[State]], tmp_path: Path, where: str,
+        which: str) -> None:
+    path, frames, _ = run
+    chunks = _chunks_by_mcap(path)
+    assert len(chunks) >= 5
+    k = len(chunks) // 2 if which == "middle" else len(chunks) - 1
+    start, length, lost = chunks[k]
+    at = start + length // 2 if where == "payload" else start + 6  # length's high byte
+    bad = _flip(path, tmp_path / "flipped.mcap", at)
+    with pytest.raises(LogFormatError):  # the plain readers still refuse damage
+        _read_all(bad)
+
+    fixed = tmp_path / "fixed.mcap"
+    report = mcap_read.recover(bad, fixed)
+    assert (report.chunks, report.chunks_lost) == (len(chunks) - 1, 1)
+    kept_msgs = [m for i, (_, _, msgs) in enumerate(chunks) if i != k for m in msgs]
+    assert report.messages == len(kept_msgs)
+    frames_ch = {c.topic: c.id for c in make_reader(open(path, "rb")).get_summary()
+                 .channels.values()}[TOPIC_FRAMES]  # type: ignore[union-attr]
+    lost_frames = {seq for ch, seq in lost if ch == frames_ch}
+    assert lost_frames
+    expected = [tf for i, tf in enumerate(frames, start=1) if i not in lost_frames]
+    assert list(mcap_read.read_frames(fixed)) == expected
+    with open(fixed, "rb") as f:  # a clean file for mcap too, CRCs and all
+        assert len(list(StreamReader(f, validate_crcs=True).records)) > 0
+    meta = mcap_read.read_metadata(fixed)
+    assert meta["summary"]["label"] == "synthetic"  # written after the last chunk: kept
+    assert meta["recovery"]["chunks_lost"] == "1"
