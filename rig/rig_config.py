@@ -21,11 +21,19 @@ FEEDBACK_IDS: tuple[int, ...] = (int(CobId.DRIVE_TPDO1), int(CobId.DRIVE_TPDO2),
 NS = 1_000_000_000
 
 
+#: The longest time the rig takes, ns (about 146 years): room for sums of times in the u64 ns
+#: of MCAP, and no OverflowError from ``round`` (1e300 s is refused, not converted).
+MAX_NS = 1 << 62
+
+
 def seconds_to_ns(seconds: float, what: str) -> int:
-    """Seconds (float, from the user) to integer ns, refusing negatives and NaN."""
+    """Seconds (float, from the user) to integer ns, refusing negatives, NaN, inf and times
+    beyond :data:`MAX_NS`."""
     if not (seconds >= 0 and math.isfinite(seconds)):
         raise ConfigError(f"{what} must be a finite, non-negative number of seconds, "
                           f"got {seconds!r}")
+    if seconds * NS > MAX_NS:
+        raise ConfigError(f"{what} must be at most {MAX_NS / NS:.3g} s, got {seconds!r}")
     return round(seconds * NS)
 
 
