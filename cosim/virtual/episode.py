@@ -52,6 +52,11 @@ class PlantRunConfig:
     def __post_init__(self) -> None:
         if not self.duration_s > 0:
             raise ConfigError(f"duration must be positive, got {self.duration_s}")
+        # finite and within range (inf would run forever and leave no finished log)
+        duration_ns = seconds_to_ns(self.duration_s, "duration")
+        if duration_ns < self.rig.control_period_ns:
+            raise ConfigError(f"duration {self.duration_s:g} s is shorter than one control "
+                              f"period ({self.rig.control_period_ns / NS:g} s)")
         for name in ("theta1_deg", "theta2_deg"):
             if not abs(getattr(self, name)) < self.fall_angle_deg:
                 raise ConfigError(f"{name} must be within the fall angle "
@@ -111,6 +116,7 @@ class EpisodeWatch:
         self.tail_from = seconds_to_ns(max(cfg.duration_s - 1.0, 0.0), "tail")
         self.peak = [0.0, 0.0, 0.0]  # max |x|, |theta1|, |theta2| over the run
         self.tail = [0.0, 0.0, 0.0]  # the same over the last second
+        self.tail_steps = 0  # plant steps seen in the last second: none, nothing is judged
         self.limit = track_end_m(cfg.params.track_limit)
         self.ise = 0.0  # sum over states of the integral of x_i^2 (SI units, s)
         self.dt = step_ns * 1e-9
@@ -130,6 +136,7 @@ class EpisodeWatch:
         if a2 > peak[2]:
             peak[2] = a2
         if t_ns >= self.tail_from:
+            self.tail_steps += 1
             tail = self.tail
             tail[0], tail[1], tail[2] = max(tail[0], ax), max(tail[1], a1), max(tail[2], a2)
         if self.on_progress is not None and t_ns >= self.next_progress:
@@ -203,6 +210,10 @@ def run_episode(cfg: EpisodeConfig, *, plant: Plant | None = None, log_path: Pat
                     from rig.logs.reader import read_frames
                     result.loop_delay = measure_loop_delays(read_frames(log_path)).as_dict()
             return result
+        except BaseException as exc:
+            if log is not None:  # the log says the run failed, and why
+                log.fail(exc)
+            raise
         finally:
             if log is not None:
                 log.close({"error": "the run ended with an exception"})
@@ -215,7 +226,8 @@ def episode_result(cfg: PlantRunConfig, stats: RunStats, watch: EpisodeWatch, wa
     fell = stats.stop_reason is not None
     hold = cfg.hold_angle_deg * DEG
     tail = watch.tail
-    stabilized = (not fell and sim >= cfg.duration_s - 1e-9 and tail[1] < hold
+    stabilized = (not fell and watch.tail_steps > 0 and sim >= cfg.duration_s - 1e-9
+                  and tail[1] < hold
                   and tail[2] < hold and tail[0] < cfg.hold_cart_m)
     return EpisodeResult(
         stabilized=stabilized, fell=fell,

@@ -34,7 +34,7 @@ class RunStats:
 
     end_ns: int = 0
     plant_steps: int = 0
-    frames: int = 0
+    frames: int = 0  # delivered to the receivers (the log's /can/frames), not just sent
     bus_busy_ns: int = 0
     max_bus_queue: int = 0
     stop_reason: str | None = None
@@ -152,7 +152,9 @@ class VirtualTimeMaster:
         stats.plant_steps = stepper.steps
         stats.stop_reason = stepper.stop_reason
         stats.stop_ns = stepper.stop_ns
-        stats.frames = self.bus.frames
+        # frames delivered (and logged): one still in flight at the end is in bus.frames only
+        in_flight = sum(1 for event in self._queue if event[3] == self._deliver)
+        stats.frames = self.bus.frames - in_flight
         stats.bus_busy_ns = self.bus.busy_ns
         stats.max_bus_queue = self.bus.max_queue
         return stats
