@@ -115,3 +115,16 @@ def default_log_path(prefix: str = "run") -> Path:
         n += 1
         path = LOG_DIR / f"{prefix}-{stamp}-{n}.mcap"
     return path
+
+
+def add_force_argument(p: argparse.ArgumentParser) -> None:
+    """``--force``: the command may overwrite its output file (see :func:`refuse_existing`)."""
+    p.add_argument("--force", action="store_true",
+                   help="overwrite the output file if it exists (default: refuse)")
+
+
+def refuse_existing(*paths: Path | None, force: bool) -> None:
+    """Refuse to overwrite an existing output file unless ``--force``: ConfigError, one line."""
+    for path in paths:
+        if path is not None and not force and (path.exists() or path.is_symlink()):
+            raise ConfigError(f"{path} exists; give --force to overwrite it")

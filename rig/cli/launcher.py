@@ -109,7 +109,7 @@ def drive_argv(cfg: EpisodeConfig, bus: BusOptions, *, log: Path, clock: tuple[i
     return ["drive", *rig_argv(cfg.rig), *plant_argv(cfg.params), *bus_argv(bus),
             "--duration", repr(cfg.duration_s), "--theta1", repr(cfg.theta1_deg),
             "--theta2", repr(cfg.theta2_deg), "--out", str(log), *_clock_argv(clock),
-            "--ready-file", str(ready_file), "--wait", repr(startup_timeout_s)]
+            "--ready-file", str(ready_file), "--wait", repr(startup_timeout_s), "--force"]
 
 
 def control_argv(cfg: EpisodeConfig, bus: BusOptions, *, log: Path, clock: tuple[int, int],
@@ -118,7 +118,7 @@ def control_argv(cfg: EpisodeConfig, bus: BusOptions, *, log: Path, clock: tuple
     return ["control", *rig_argv(cfg.rig), *bus_argv(bus),
             "--gains", ",".join(repr(g) for g in c.gains), "--max-force", repr(c.max_force_n),
             "--description", c.description, "--out", str(log), *_clock_argv(clock),
-            "--wait", repr(startup_timeout_s)]
+            "--wait", repr(startup_timeout_s), "--force"]
 
 
 # --- supervision ---------------------------------------------------------------------------

@@ -18,6 +18,7 @@ from typing import Any
 from rig.bus.config import add_bus_arguments, bus_options
 from rig.cli.args import (
     add_controller_arguments,
+    add_force_argument,
     add_plant_arguments,
     add_rig_arguments,
     can_id_arg,
@@ -25,6 +26,7 @@ from rig.cli.args import (
     default_log_path,
     gains_arg,
     plant_params,
+    refuse_existing,
     rig_config,
 )
 from rig.cli.summary import print_summary
@@ -35,6 +37,7 @@ def _side_arguments(p: argparse.ArgumentParser, side: str) -> None:
     g = p.add_argument_group("run")
     g.add_argument("--out", type=Path, help=f"MCAP log (default: logs/{side}-<time>.mcap)")
     g.add_argument("--no-log", action="store_true", help="do not write a log")
+    add_force_argument(g)
     g.add_argument("--epoch-ns", type=int, metavar="NS",
                    help="CLOCK_MONOTONIC ns to count the run clock from (default: the start); "
                         "give both sides the same one to share a clock")
@@ -93,7 +96,10 @@ def add_parsers(sub: Any) -> None:
 
 
 def _log_path(args: argparse.Namespace, side: str) -> Path | None:
-    return None if args.no_log else (args.out or default_log_path(side))
+    if args.no_log:
+        return None
+    refuse_existing(args.out, force=args.force)
+    return args.out or default_log_path(side)
 
 
 def _finish(outcome: Any, args: argparse.Namespace, line: str) -> int:
@@ -201,8 +207,10 @@ def simulate_realtime(args: argparse.Namespace, cfg: Any, log_path: Path | None)
                                                     "both": runner.as_dict()}}
         _report(summary, cfg, args, [])
         return 130 if runner.interrupted else 0
-    from rig.cli.launcher import run_realtime_processes
+    from rig.cli.launcher import run_realtime_processes, side_paths
 
+    if log_path is not None:  # the sides' own logs go beside it
+        refuse_existing(*side_paths(log_path).values(), force=args.force)
     with tempfile.TemporaryDirectory() as tmp:
         out = log_path or Path(tmp) / "run.mcap"
         run = run_realtime_processes(cfg, bus, out, startup_timeout_s=args.wait)

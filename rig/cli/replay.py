@@ -16,7 +16,13 @@ from pathlib import Path
 from typing import Any
 
 from rig.bus.config import add_bus_arguments, bus_options
-from rig.cli.args import add_plant_arguments, can_id_arg, gains_arg
+from rig.cli.args import (
+    add_force_argument,
+    add_plant_arguments,
+    can_id_arg,
+    gains_arg,
+    refuse_existing,
+)
 from rig.errors import BusError, ConfigError
 
 DIFFERENT = 1  # exit status of a re-simulation that does not reproduce the log
@@ -92,9 +98,11 @@ def add_parsers(sub: Any) -> None:
     q.add_argument("--logged-signals", action="store_true",
                    help=".csv: the signal topics the nodes logged instead of the DBC decoding")
     q.add_argument("--dbc", type=Path, help=".csv: another DBC than rig/canopen/canopen.dbc")
+    add_force_argument(q)
     q = logs.add_parser("recover", help="a complete, indexed log from a truncated one")
     q.add_argument("broken", type=Path, metavar="BROKEN.mcap")
     q.add_argument("fixed", type=Path, metavar="FIXED.mcap")
+    add_force_argument(q)
 
 
 
@@ -223,8 +231,7 @@ def _info(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(info.as_dict(), indent=2, default=str))
         return 0
-    state = "finished" if info.finished else "not finished (no summary: run dip-rig log recover)"
-    print(f"{info.path}: {info.size_bytes} bytes, {state}")
+    print(f"{info.path}: {info.size_bytes} bytes, {info.state}")
     print(f"Duration: {info.duration_ns * 1e-9:.6f} s "
           f"({info.first_ns * 1e-9:.6f} .. {info.last_ns * 1e-9:.6f} s)")
     print("Channels:")
@@ -261,6 +268,7 @@ def _info(args: argparse.Namespace) -> int:
 
 def _export(args: argparse.Namespace) -> int:
     log = _readable(args.log)
+    refuse_existing(args.out, force=args.force)
     suffix = args.out.suffix.lower()
     if suffix == ".csv":
         if args.logged_signals:
@@ -287,11 +295,19 @@ def _export(args: argparse.Namespace) -> int:
 def _recover(args: argparse.Namespace) -> int:
     from rig.logs.reader import recover
 
-    report = recover(_readable(args.broken), args.fixed)
-    if report.source_complete:
-        note = "the source was already complete"
-    else:
-        note = f"{report.bytes_lost} bytes of a cut-off chunk lost"
+    broken = _readable(args.broken)
+    refuse_existing(args.fixed, force=args.force)
+    report = recover(broken, args.fixed)
+    notes = []
+    if report.chunks_lost:
+        notes.append(f"{report.chunks_lost} damaged chunks left out")
+    if report.bytes_lost:
+        notes.append(f"{report.bytes_lost} bytes of "
+                     + ("a cut-off chunk " if not report.source_complete else "")
+                     + ("and damaged chunks " if report.chunks_lost else "") + "lost")
+    elif not report.source_complete:
+        notes.append("the source's writer did not finish it; nothing was lost")
+    note = "; ".join(notes) or "the source was already complete and undamaged"
     print(f"{report.destination}: {report.messages} messages ({report.frames} frames, "
           f"{report.chunks} chunks, {report.metadata_records} metadata records) from "
           f"{report.source}; {note}")

@@ -10,11 +10,13 @@ from typing import Any
 
 from rig.cli.args import (
     add_controller_arguments,
+    add_force_argument,
     add_plant_arguments,
     add_rig_arguments,
     controller_config,
     default_log_path,
     plant_params,
+    refuse_existing,
     rig_config,
 )
 from rig.cli.summary import print_summary
@@ -30,6 +32,7 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--theta2", type=float, default=3.0, metavar="DEG", help="upper link tilt")
     p.add_argument("--out", type=Path, help="MCAP log path (default: logs/run-<time>.mcap)")
     p.add_argument("--no-log", action="store_true", help="do not write a log")
+    add_force_argument(p)
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.add_argument("--realtime", action="store_true",
                    help="run in real time on a CAN bus (the bus options below): the drive and "
@@ -57,6 +60,8 @@ def _simulate(args: argparse.Namespace) -> int:
     cfg = EpisodeConfig(controller=controller_config(args, params), rig=rig_config(args),
                         params=params, duration_s=args.duration, theta1_deg=args.theta1,
                         theta2_deg=args.theta2)
+    if not args.no_log:
+        refuse_existing(args.out, force=args.force)
     log_path = None if args.no_log else (args.out or default_log_path())
     if args.realtime:
         from rig.cli.realtime import simulate_realtime

@@ -8,7 +8,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from rig.cli.args import add_plant_arguments, default_log_path, plant_params
+from rig.cli.args import (
+    add_force_argument,
+    add_plant_arguments,
+    default_log_path,
+    plant_params,
+    refuse_existing,
+)
 
 
 def add_parsers(sub: Any) -> None:
@@ -36,6 +42,7 @@ def add_parsers(sub: Any) -> None:
                    help="results JSON (default: logs/tune-<time>.json); the best candidate's "
                         "episode log goes beside it as .mcap")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
+    add_force_argument(p)
 
 
 
@@ -55,6 +62,7 @@ def _tune(args: argparse.Namespace) -> int:
                              params=plant_params(args), duration_s=args.duration,
                              theta1_deg=args.theta1, theta2_deg=args.theta2)
     out = args.out or default_log_path("tune").with_suffix(".json")
+    refuse_existing(out, out.with_suffix(".mcap"), force=args.force)
     out.parent.mkdir(parents=True, exist_ok=True)
     executor, release = make_executor(args.executor)
     bar = None

@@ -153,8 +153,33 @@ def test_recover_a_log_cut_short(rig_run_log: tuple[EpisodeResult, Path], frames
     back = list(read_frames(fixed))
     assert 0 < len(back) < len(frames) and back == frames[: len(back)]
     assert main(["log", "info", str(fixed), "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["metadata"]["recovery"]["source"] == str(cut)
+    info = json.loads(capsys.readouterr().out)
+    assert info["metadata"]["recovery"]["source"] == str(cut)
+    assert info["recovered"] and not info["finished"] and not info["failed"]
+    assert main(["log", "info", str(fixed)]) == 0
+    head = capsys.readouterr().out.splitlines()[0]
+    assert "recovered" in head and "not finished" not in head, head
     assert main(["replay", "--check", str(fixed)]) == 0  # what is left still re-simulates
+    assert main(["log", "recover", str(cut), str(fixed)]) == 2  # no overwrite without --force
+    assert "--force" in capsys.readouterr().err
+    assert main(["log", "recover", str(cut), str(fixed), "--force"]) == 0
+
+
+def test_recover_a_log_with_a_flipped_bit(
+        rig_run_log: tuple[EpisodeResult, Path], frames: list[TimedFrame], tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    damaged = bytearray(rig_run_log[1].read_bytes())
+    damaged[len(damaged) // 2] ^= 0x10  # inside a chunk: the file is mostly chunks
+    bad = tmp_path / "flipped.mcap"
+    bad.write_bytes(bytes(damaged))
+    fixed = tmp_path / "fixed.mcap"
+    assert main(["log", "recover", str(bad), str(fixed)]) == 0
+    assert "1 damaged chunks left out" in capsys.readouterr().out
+    back = list(read_frames(fixed))
+    assert 0 < len(frames) - len(back) < 400  # one 64 KiB chunk's worth, no more
+    assert main(["log", "info", str(fixed)]) == 0
+    head = capsys.readouterr().out.splitlines()[0]
+    assert "finished" in head and "recovered" in head and "1 damaged chunks" in head, head
 
 
 # -- files that are not logs ---------------------------------------------------------------
@@ -184,7 +209,7 @@ def _bad_files(tmp: Path, good: Path) -> dict[str, Path]:
     ["log", "recover", "{}", "fixed.mcap"], ["replay", "--interface", "virtual", "--rate", "0"],
     ["replay", "--check"], ["replay", "--plant"],
 ], ids=lambda a: " ".join(a).replace(" {}", ""))
-def test_bad_files_give_one_line_and_exit_2(
+def test_bad_files_give_one_line_and_exit_2_or_3(
         rig_run_log: tuple[EpisodeResult, Path], tmp_path: Path, argv: list[str],
         capsys: pytest.CaptureFixture[str]) -> None:
     for what, path in _bad_files(tmp_path, rig_run_log[1]).items():
@@ -193,7 +218,11 @@ def test_bad_files_give_one_line_and_exit_2(
         args = [str(path) if a == "{}" else a for a in args]
         if "{}" not in argv:
             args.append(str(path))
-        assert main(args) == 2, what
+        if argv[:2] == ["log", "recover"] and what == "flipped chunk":
+            continue  # recovered: test_recover_a_log_with_a_flipped_bit
+        # 2: a path that is no file (usage); 3: a file that is no log (runtime error)
+        expected = 2 if what in ("missing", "a directory") else 3
+        assert main(args) == expected, what
         err = capsys.readouterr().err.strip()
         assert err.count("\n") == 0 and "error:" in err, (what, err)
         assert not (tmp_path / "out.blf").exists() and not (tmp_path / "fixed.mcap").exists()
@@ -208,5 +237,5 @@ def test_a_python_can_log_has_frames_but_nothing_to_resimulate(
                                                    arbitration_id=0x123, data=bytes([i])))
     assert main(["log", "info", str(log)]) == 0
     assert "assumed, --bitrate" in capsys.readouterr().out
-    assert main(["replay", "--check", str(log)]) == 2
+    assert main(["replay", "--check", str(log)]) == 3  # a LogFormatError: runtime error
     assert "no 'config' metadata" in capsys.readouterr().err
