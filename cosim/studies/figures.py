@@ -119,6 +119,12 @@ def case_figures(cases: Sequence[CaseTraces], out_dir: Path) -> dict[int, Path]:
     return paths
 
 
+def spans_decades(values: Sequence[float]) -> bool:
+    """Whether positive ``values`` span more than a decade: then a log axis shows them all."""
+    finite = [v for v in values if np.isfinite(v)]
+    return bool(finite) and min(finite) > 0 and max(finite) / min(finite) > 10
+
+
 def convergence_figure(histories: Mapping[tuple[str, float], Sequence[float]],
                        path: Path) -> Path:
     """Best fitness per generation, keyed by (tuning, delay s): one panel per delay (rows)
@@ -130,14 +136,19 @@ def convergence_figure(histories: Mapping[tuple[str, float], Sequence[float]],
     for row, delay in enumerate(delays):
         for col, rig in enumerate((False, True)):
             ax = axes[row][col]
+            values: list[float] = []
             for (label, d), h in histories.items():
                 if d == delay and (label == "rig") == rig:
                     ax.plot(range(len(h)), h, "o-", ms=3, lw=1.2, label=label)
+                    values.extend(h)
             kind = "rig episode ISE" if rig else "linear-model ISE"
             ax.set_title(f"delay {delay:g} s: {kind}", fontsize=9)
             ax.grid(True, alpha=0.3)
             ax.legend(fontsize=7)
-            ax.ticklabel_format(axis="y", useOffset=False)
+            if spans_decades(values):
+                ax.set_yscale("log")  # a fall (>= 1000) and a held run (< 1) on one panel
+            else:
+                ax.ticklabel_format(axis="y", useOffset=False)
             if row == len(delays) - 1:
                 ax.set_xlabel("generation (0 = initial population)")
             if col == 0:
@@ -161,26 +172,26 @@ class CasePoint:
 
 
 def case_3d_figure(points: Sequence[CasePoint], path: Path) -> Path:
-    """Fig. 13: delay (log axis), computation time, and zeta and wn, per source."""
+    """Fig. 13: delay (log axis) and computation time against zeta (left) and wn (right):
+    one quantity per axis, per source."""
     plt = _pyplot()
-    fig = plt.figure(figsize=(7.5, 5.5))
-    ax = fig.add_subplot(projection="3d")
+    fig = plt.figure(figsize=(11, 5.0))
     sources = sorted({p.source for p in points}, key=[p.source for p in points].index)
-    for i, source in enumerate(sources):
-        pts = [p for p in points if p.source == source]
-        d = np.log10([p.delay_s for p in pts])
-        c = [p.computation_s for p in pts]
-        color = f"C{i}"
-        ax.plot(d, c, [p.zeta for p in pts], "o-", color=color, label=f"{source}: zeta")
-        ax.plot(d, c, [p.wn for p in pts], "^--", color=color, label=f"{source}: wn (rad/s)")
     delays = sorted({p.delay_s for p in points})
-    ax.set_xticks(np.log10(delays))
-    ax.set_xticklabels([f"{d:g}" for d in delays])
-    ax.set_xlabel("time delay (s)")
-    ax.set_ylabel("computation time (s)")
-    ax.set_zlabel("zeta / wn")
-    ax.set_title("Fig. 13: 3-D case study", fontsize=10)
-    ax.legend(fontsize=6, loc="upper left")
+    for k, (name, label, marker) in enumerate((("zeta", "damping factor zeta", "o-"),
+                                               ("wn", "natural frequency wn (rad/s)", "^--"))):
+        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
+        for i, source in enumerate(sources):
+            pts = [p for p in points if p.source == source]
+            ax.plot(np.log10([p.delay_s for p in pts]), [p.computation_s for p in pts],
+                    [getattr(p, name) for p in pts], marker, color=f"C{i}", label=source)
+        ax.set_xticks(np.log10(delays))
+        ax.set_xticklabels([f"{d:g}" for d in delays])
+        ax.set_xlabel("time delay (s)")
+        ax.set_ylabel("computation time (s)")
+        ax.set_zlabel(label)
+        ax.set_title(f"Fig. 13: {label}", fontsize=10)
+        ax.legend(fontsize=6, loc="upper left")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -72,6 +72,11 @@ def _figures(report: PaperReport, judge: RigJudge, out: Path) -> None:
     report.figures["fig13"] = case_3d_figure(points, out / "fig13_cases_3d.png").name
 
 
+def _seconds(value: float | None) -> str:
+    """A time for a progress line: 6 significant digits, not 0.42200000000000004."""
+    return "none" if value is None else f"{value:.6g} s"
+
+
 def build_report(settings: ReportSettings, out: Path, *,
                  progress: Progress | None = None) -> PaperReport:
     """Run everything and write report.md, report.json, the PNGs and the episode logs."""
@@ -95,7 +100,7 @@ def build_report(settings: ReportSettings, out: Path, *,
         judge = RigJudge(template, plant, base)
         free_fall = judge.free_fall_time_s()
         say(f"base loop delay of the rig: {base * 1e3:.3f} ms; uncontrolled fall after "
-            f"{free_fall} s")
+            f"{_seconds(free_fall)}")
         rows, tunings = table_ii(judge, settings.budget, on_row=lambda r: say(
             f"Table II {r.source} {r.delay_s:g} s: zeta {r.zeta:.4f} wn {r.wn:.4f} "
             f"({r.computation_s:.2f} s)"))
@@ -120,7 +125,7 @@ def build_report(settings: ReportSettings, out: Path, *,
                               predictor_resolution_s=settings.predictor_resolution_s,
                               on_limit=lambda lim: say(
                                   f"delay limit {lim.controller} ({lim.start}): "
-                                  f"{lim.bisection.held_s}"))
+                                  f"{_seconds(lim.bisection.held_s)}"))
         mismatch = mismatch_study(judge, lqr, settings.mismatch_delay_s,
                                   settings.mismatch_errors)
         lap("delay_limits")
