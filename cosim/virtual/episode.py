@@ -21,7 +21,7 @@ from cosim.virtual.master import RunStats, VirtualTimeMaster
 from rig.control.controller import ControllerNode
 from rig.errors import ConfigError
 from rig.logs.loop_delay import measure_loop_delays
-from rig.logs.run_meta import library_versions
+from rig.logs.run_meta import START_EPOCH_KEY, library_versions
 from rig.logs.writer import RunLogWriter
 from rig.plant_params import PlantParams
 from rig.rig_config import NS, ControllerConfig, RigConfig, seconds_to_ns
@@ -169,13 +169,16 @@ def config_record(run: PlantRunConfig | None, controller: ControllerConfig | Non
 def run_episode(cfg: EpisodeConfig, *, plant: Plant | None = None, log_path: Path | None = None,
                 on_progress: Callable[[float], None] | None = None,
                 chunk_size: int = 64 * 1024, measure_delay: bool = True,
-                controller_node: ControllerNode | None = None) -> EpisodeResult:
+                controller_node: ControllerNode | None = None,
+                start_epoch_ns: int | None = None) -> EpisodeResult:
     """Run one episode; with ``log_path``, log every frame, signal and plant state to MCAP.
 
     With a log and ``measure_delay``, the loop delay is then measured from the log's frames.
     ``controller_node`` (fresh, not yet attached, built for ``cfg.rig``) replaces the plain
     ControllerNode, so another control law runs on the bus exactly as the default one does;
-    its own config is then what runs and what is logged.
+    its own config is then what runs and what is logged. ``start_epoch_ns`` (Unix ns,
+    default: now) is logged as the run's start (``clock.start_epoch_ns``) for exports to date
+    the frames; the log's times stay run time from 0.
     """
     controller = controller_node or ControllerNode(cfg.rig, cfg.controller)
     if controller.rig != cfg.rig:
@@ -191,7 +194,10 @@ def run_episode(cfg: EpisodeConfig, *, plant: Plant | None = None, log_path: Pat
                 log.metadata("config", config_record(cfg, controller.config, cfg.rig,
                                                      clock="virtual",
                                                      delay_made_by="virtual bus model",
-                                                     controller_node=node_class))
+                                                     controller_node=node_class,
+                                                     **{START_EPOCH_KEY: str(
+                                                         time.time_ns() if start_epoch_ns is None
+                                                         else start_epoch_ns)}))
                 log.metadata("provenance", provenance(plant))
             watch = EpisodeWatch(cfg, on_progress, cfg.rig.plant_step_ns)
             master = VirtualTimeMaster(plant, cfg.rig, log=log, observer=watch)

@@ -117,7 +117,7 @@ def default_log_path(prefix: str = "run") -> Path:
     return path
 
 
-def add_force_argument(p: argparse.ArgumentParser) -> None:
+def add_force_argument(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
     """``--force``: the command may overwrite its output file (see :func:`refuse_existing`)."""
     p.add_argument("--force", action="store_true",
                    help="overwrite the output file if it exists (default: refuse)")

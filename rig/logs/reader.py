@@ -270,7 +270,7 @@ def _summary_record_starts(path: str) -> list[int]:
             summary = SeekingReader(f, validate_crcs=True).get_summary()
             f.seek(-(_FOOTER_RECORD + len(MAGIC)), os.SEEK_END)
             op, _, summary_start = struct.unpack("<BQQ", f.read(17))
-    except (*_PARSE_ERRORS, OSError):  # no footer, or too short to have one
+    except (*_PARSE_ERRORS, OSError):  # type: ignore[misc]  # no footer, or too short
         return []
     if summary is None or op != 0x02:
         return []

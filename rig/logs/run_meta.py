@@ -10,12 +10,31 @@ from rig.bus.config import BusOptions, DelayMaker, qdisc_of
 from rig.realtime.clock import RunClock
 
 REALTIME_CLOCK = "wall (CLOCK_MONOTONIC ns since clock.epoch_monotonic_ns)"
+#: ``config`` field of a virtual-time run: its start as Unix time, ns (log times stay run
+#: time from 0, so a run's log is the same run to run but for this field).
+START_EPOCH_KEY = "clock.start_epoch_ns"
 
 
 def library_versions() -> dict[str, str]:
     """Python and the versions of the libraries a run depends on, for provenance records."""
     libs = {name: version(name) for name in ("dip-rig", "fmpy", "python-can", "mcap", "numpy")}
     return {"python": platform.python_version(), **{f"version.{k}": v for k, v in libs.items()}}
+
+
+def start_epoch_ns(metadata: dict[str, dict[str, str]]) -> int | None:
+    """When the run's clock read 0, as Unix time in ns: a virtual-time run's recorded start,
+    a real-time run's CLOCK_MONOTONIC epoch plus its CLOCK_REALTIME offset; None for a log
+    that says neither (a python-can log: its times are Unix times already)."""
+    config = metadata.get("config", {})
+    try:
+        if START_EPOCH_KEY in config:
+            return int(config[START_EPOCH_KEY])
+        if "clock.epoch_monotonic_ns" in config and "clock.realtime_offset_ns" in config:
+            return int(config["clock.epoch_monotonic_ns"]) + int(
+                config["clock.realtime_offset_ns"])
+    except ValueError:
+        return None
+    return None
 
 
 def realtime_fields(clock: RunClock, bus: BusOptions, delay_made_by: DelayMaker,

@@ -8,6 +8,7 @@ import json
 import os
 import subprocess
 import sys
+from datetime import datetime
 from pathlib import Path
 
 import can
@@ -19,6 +20,7 @@ from rig.canopen.protocol import decode_encoder_tpdo1, decode_rpdo1
 from rig.cli.main import main
 from rig.logs.can_plugin import s_to_ns
 from rig.logs.reader import read_frames, read_metadata, topics
+from rig.logs.run_meta import start_epoch_ns
 
 
 @pytest.fixture(scope="module")
@@ -48,9 +50,35 @@ def test_python_can_and_blf_see_the_frames_the_mcap_reader_returns(
     assert main(["log", "export", str(log), str(tmp_path / "run.blf")]) == 0
     blf = list(can.LogReader(tmp_path / "run.blf"))
     assert [fields(m) for m in blf] == [reader_fields(tf) for tf in frames]
-    # BLF counts ns; the export compensates python-can's truncation, so every time is exact
-    errors = [tf.rx_ns - s_to_ns(m.timestamp) for m, tf in zip(blf, frames, strict=True)]
-    assert set(errors) == {0}
+    # BLF counts ns from its header's start (the run's, to the ms); python-can reads back
+    # start + offset as a float of Unix seconds, so only to its ~0.24 us there
+    start = start_epoch_ns(read_metadata(log))
+    assert start is not None and start > 1.6e18  # a real date: after 2020
+    errors = [start + tf.rx_ns - s_to_ns(m.timestamp) for m, tf in zip(blf, frames, strict=True)]
+    assert max(map(abs, errors)) <= 500
+
+
+def test_a_virtual_time_export_is_dated_by_the_run_start(
+        rig_run_log: tuple[EpisodeResult, Path], frames: list[TimedFrame],
+        tmp_path: Path) -> None:
+    log = rig_run_log[1]
+    start = start_epoch_ns(read_metadata(log))
+    assert start is not None
+    asc = tmp_path / "run.asc"
+    assert main(["log", "export", str(log), str(asc)]) == 0
+    lines = asc.read_text().splitlines()
+    stamp = datetime.fromtimestamp(start * 1e-9)
+    date = stamp.strftime(can.ASCWriter.FORMAT_DATE.format(f"{stamp.microsecond // 1000:03d}"))
+    assert lines[0] == f"date {date}"
+    assert f"Begin Triggerblock {date}" in lines
+    first = next(line for line in lines if " Rx " in line)
+    assert float(first.split()[0]) == pytest.approx(frames[0].rx_ns * 1e-9, abs=1e-6)
+
+    candump = tmp_path / "run.log"
+    assert main(["log", "export", str(log), str(candump)]) == 0
+    first_line = candump.read_text().splitlines()[0]
+    t = float(first_line.split()[0].strip("()"))
+    assert t == pytest.approx((start + frames[0].rx_ns) * 1e-9, abs=1.5e-6)  # us, float
 
 
 @pytest.mark.parametrize("suffix", [".log", ".asc"])
@@ -62,10 +90,10 @@ def test_candump_and_asc_exports_hold_every_frame(
     back = list(can.LogReader(out))
     assert [(m.arbitration_id, bytes(m.data)) for m in back] == [
         (tf.frame.can_id, tf.frame.data) for tf in frames]
-    # Both keep 1 us; python-can reads ASC times back from the first frame.
+    # Both keep 1 us, from the run's start (ASC: python-can reads them back from its date)
     t0 = s_to_ns(back[0].timestamp) - frames[0].rx_ns
     assert max(abs(s_to_ns(m.timestamp) - t0 - tf.rx_ns)
-               for m, tf in zip(back, frames, strict=True)) <= 500
+               for m, tf in zip(back, frames, strict=True)) <= 1000  # t0 is rounded too
 
 
 def test_csv_export_decodes_with_the_dbc(rig_run_log: tuple[EpisodeResult, Path],
