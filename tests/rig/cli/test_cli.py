@@ -70,3 +70,72 @@ def test_parsing_is_pure_and_help_is_cheap() -> None:
     loaded = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
                             check=True).stdout.strip()
     assert loaded == "[]"  # heavy imports wait for the command that needs them
+
+
+# -- numbers, outputs, failures, exit codes ------------------------------------------------
+
+@pytest.mark.parametrize("option,value", [
+    ("--delay", "1e300"), ("--delay", "inf"), ("--feedback-delay", "1e300"),
+    ("--period", "1e300"), ("--jitter", "1e300"), ("--duration", "1e300"),
+    ("--duration", "inf"), ("--duration", "nan"), ("--duration", "0.001"),
+])
+def test_out_of_range_numbers_give_one_line_and_no_log(
+        option: str, value: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "run.mcap"
+    assert main(["simulate", option, value, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "error:" in err and "Traceback" not in err, err
+    assert not out.exists()
+
+
+def test_version_and_documented_exit_codes(capsys: pytest.CaptureFixture[str]) -> None:
+    from rig.cli import main as cli_main
+
+    with pytest.raises(SystemExit) as done:
+        main(["--version"])
+    assert done.value.code == 0 and capsys.readouterr().out.startswith("dip-rig ")
+    doc = cli_main.__doc__ or ""
+    for code in ("- 0:", "- 1:", "- 2:", "- 3:"):
+        assert code in doc
+    assert (cli_main.DONE, cli_main.FAILED, cli_main.USAGE, cli_main.RUNTIME_ERROR) == (0, 1, 2, 3)
+
+
+def test_summary_frames_equal_logged_frames_and_out_needs_force(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from rig.logs.info import log_info
+
+    out = tmp_path / "run.mcap"
+    assert main(["simulate", "--duration", "1", "--seed", "1", "--json", "--out", str(out)]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    info = log_info(out)
+    assert summary["frames"] == info.counts["/can/frames"]
+    assert info.state == "finished" and not info.failed
+    before = out.read_bytes()
+    assert main(["simulate", "--duration", "1", "--out", str(out)]) == 2
+    assert "--force" in capsys.readouterr().err and out.read_bytes() == before
+    assert main(["simulate", "--duration", "1", "--out", str(out), "--force"]) == 0
+
+
+def test_a_run_that_raised_is_marked_failed_in_its_log(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from cosim.virtual.master import VirtualTimeMaster
+    from rig.logs.info import log_info
+    from rig.logs.reader import read_metadata
+
+    def broken_run(self: VirtualTimeMaster, end_ns: int) -> None:
+        raise RuntimeError("the plant broke")
+
+    monkeypatch.setattr(VirtualTimeMaster, "run", broken_run)
+    out = tmp_path / "run.mcap"
+    with pytest.raises(RuntimeError):
+        main(["simulate", "--duration", "1", "--out", str(out)])
+    exit_ = read_metadata(out)["summary"]["log.exit"]
+    assert exit_ == "error: RuntimeError: the plant broke"
+    info = log_info(out)
+    assert info.failed and info.state.startswith("run failed")
+
+
+def test_a_run_of_one_control_period_is_not_held_upright_from_a_tilt(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["simulate", "--duration", "0.005", "--no-log"]) == 0
+    assert "held upright" not in capsys.readouterr().out

@@ -324,7 +324,7 @@ def test_a_side_log_is_not_re_simulated(tmp_path: Path, capsys: pytest.CaptureFi
     """One side's log lacks the other side's frames: say so, rather than report a mismatch."""
     _side_log(tmp_path / "d.mcap", "drive", 0, [(0x181, 10, 20)])
     for mode in ("--check", "--plant"):
-        assert main(["replay", mode, str(tmp_path / "d.mcap")]) == 2
+        assert main(["replay", mode, str(tmp_path / "d.mcap")]) == 3  # LogFormatError
         assert "is the drive side's own log" in capsys.readouterr().err
 
 
@@ -352,5 +352,5 @@ def test_two_processes_cannot_share_the_virtual_bus(tmp_path: Path) -> None:
 def test_vcan_up_without_kernel_can_says_what_to_do(capsys: pytest.CaptureFixture[str]) -> None:
     if kernel_has_can():
         pytest.skip("this kernel has CAN")
-    assert main(["vcan", "up", "--delay", "0.01"]) == 2
+    assert main(["vcan", "up", "--delay", "0.01"]) == 3  # BusError: a runtime error
     assert "no CAN support; run the tests through tests/uml" in capsys.readouterr().err
