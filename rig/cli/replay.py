@@ -3,8 +3,8 @@
 ``replay LOG`` puts the frames back onto a bus; ``replay --check LOG`` re-simulates the
 controller against the recorded feedback, ``replay --plant LOG`` the plant against the
 recorded commands (exit status 1 when they differ from the log). ``log info|export|recover``
-describe, convert and repair logs. A missing, corrupt or foreign file is one line on stderr
-and exit status 2 (every failure here is a RigError).
+describe, convert and repair logs. A missing path is one line on stderr and exit status 2
+(usage), a corrupt or foreign file one line and exit status 3 (rig.cli.main lists them).
 """
 
 from __future__ import annotations
