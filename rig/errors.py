@@ -2,11 +2,18 @@
 
 
 class RigError(Exception):
-    """Base of every error this project raises on purpose."""
+    """Base of every error this project raises on purpose.
+
+    ``exit_status``: what the command line exits with when one ends a command (rig.cli.main).
+    """
+
+    exit_status: int = 3  # a runtime error
 
 
 class ConfigError(RigError, ValueError):
     """A configuration value or command-line option is invalid."""
+
+    exit_status = 2  # usage
 
 
 class PlantError(RigError, RuntimeError):

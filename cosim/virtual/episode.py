@@ -23,7 +23,7 @@ from rig.control.controller import ControllerNode
 from rig.control.supervision import safety_report
 from rig.errors import ConfigError
 from rig.logs.loop_delay import measure_loop_delays
-from rig.logs.run_meta import library_versions
+from rig.logs.run_meta import START_EPOCH_KEY, library_versions
 from rig.logs.writer import RunLogWriter
 from rig.plant_params import PlantParams
 from rig.rig_config import NS, ControllerConfig, RigConfig, seconds_to_ns
@@ -54,6 +54,11 @@ class PlantRunConfig:
     def __post_init__(self) -> None:
         if not self.duration_s > 0:
             raise ConfigError(f"duration must be positive, got {self.duration_s}")
+        # finite and within range (inf would run forever and leave no finished log)
+        duration_ns = seconds_to_ns(self.duration_s, "duration")
+        if duration_ns < self.rig.control_period_ns:
+            raise ConfigError(f"duration {self.duration_s:g} s is shorter than one control "
+                              f"period ({self.rig.control_period_ns / NS:g} s)")
         for name in ("theta1_deg", "theta2_deg"):
             if not abs(getattr(self, name)) < self.fall_angle_deg:
                 raise ConfigError(f"{name} must be within the fall angle "
@@ -114,6 +119,7 @@ class EpisodeWatch:
         self.tail_from = seconds_to_ns(max(cfg.duration_s - 1.0, 0.0), "tail")
         self.peak = [0.0, 0.0, 0.0]  # max |x|, |theta1|, |theta2| over the run
         self.tail = [0.0, 0.0, 0.0]  # the same over the last second
+        self.tail_steps = 0  # plant steps seen in the last second: none, nothing is judged
         self.limit = track_end_m(cfg.params.track_limit)
         self.ise = 0.0  # sum over states of the integral of x_i^2 (SI units, s)
         self.dt = step_ns * 1e-9
@@ -133,6 +139,7 @@ class EpisodeWatch:
         if a2 > peak[2]:
             peak[2] = a2
         if t_ns >= self.tail_from:
+            self.tail_steps += 1
             tail = self.tail
             tail[0], tail[1], tail[2] = max(tail[0], ax), max(tail[1], a1), max(tail[2], a2)
         if self.on_progress is not None and t_ns >= self.next_progress:
@@ -165,13 +172,16 @@ def config_record(run: PlantRunConfig | None, controller: ControllerConfig | Non
 def run_episode(cfg: EpisodeConfig, *, plant: Plant | None = None, log_path: Path | None = None,
                 on_progress: Callable[[float], None] | None = None,
                 chunk_size: int = 64 * 1024, measure_delay: bool = True,
-                controller_node: ControllerNode | None = None) -> EpisodeResult:
+                controller_node: ControllerNode | None = None,
+                start_epoch_ns: int | None = None) -> EpisodeResult:
     """Run one episode; with ``log_path``, log every frame, signal and plant state to MCAP.
 
     With a log and ``measure_delay``, the loop delay is then measured from the log's frames.
     ``controller_node`` (fresh, not yet attached, built for ``cfg.rig``) replaces the plain
     ControllerNode, so another control law runs on the bus exactly as the default one does;
-    its own config is then what runs and what is logged.
+    its own config is then what runs and what is logged. ``start_epoch_ns`` (Unix ns,
+    default: now) is logged as the run's start (``clock.start_epoch_ns``) for exports to date
+    the frames; the log's times stay run time from 0.
     """
     controller = controller_node or ControllerNode(cfg.rig, cfg.controller)
     if controller.rig != cfg.rig:
@@ -187,7 +197,10 @@ def run_episode(cfg: EpisodeConfig, *, plant: Plant | None = None, log_path: Pat
                 log.metadata("config", config_record(cfg, controller.config, cfg.rig,
                                                      clock="virtual",
                                                      delay_made_by="virtual bus model",
-                                                     controller_node=node_class))
+                                                     controller_node=node_class,
+                                                     **{START_EPOCH_KEY: str(
+                                                         time.time_ns() if start_epoch_ns is None
+                                                         else start_epoch_ns)}))
                 log.metadata("provenance", provenance(plant))
             watch = EpisodeWatch(cfg, on_progress, cfg.rig.plant_step_ns)
             master = VirtualTimeMaster(plant, cfg.rig, log=log, observer=watch)
@@ -211,6 +224,10 @@ def run_episode(cfg: EpisodeConfig, *, plant: Plant | None = None, log_path: Pat
                     from rig.logs.reader import read_frames
                     result.loop_delay = measure_loop_delays(read_frames(log_path)).as_dict()
             return result
+        except BaseException as exc:
+            if log is not None:  # the log says the run failed, and why
+                log.fail(exc)
+            raise
         finally:
             if log is not None:
                 log.close({"error": "the run ended with an exception"})
@@ -223,7 +240,8 @@ def episode_result(cfg: PlantRunConfig, stats: RunStats, watch: EpisodeWatch, wa
     fell = stats.stop_reason is not None
     hold = cfg.hold_angle_deg * DEG
     tail = watch.tail
-    stabilized = (not fell and sim >= cfg.duration_s - 1e-9 and tail[1] < hold
+    stabilized = (not fell and watch.tail_steps > 0 and sim >= cfg.duration_s - 1e-9
+                  and tail[1] < hold
                   and tail[2] < hold and tail[0] < cfg.hold_cart_m)
     return EpisodeResult(
         stabilized=stabilized, fell=fell,

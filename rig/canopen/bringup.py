@@ -68,6 +68,8 @@ OPTIONAL = {"drive": {0x608F: "position encoder resolution", 0x6091: "gear ratio
 class BringupError(RigError):
     """Bring-up refused or failed; the message is one line naming node and object."""
 
+    exit_status = 1  # the check of the device failed: nothing was enabled
+
 
 @dataclass(frozen=True)
 class Pdo:

@@ -3,8 +3,8 @@
 ``replay LOG`` puts the frames back onto a bus; ``replay --check LOG`` re-simulates the
 controller against the recorded feedback, ``replay --plant LOG`` the plant against the
 recorded commands (exit status 1 when they differ from the log). ``log info|export|recover``
-describe, convert and repair logs. A missing, corrupt or foreign file is one line on stderr
-and exit status 2 (every failure here is a RigError).
+describe, convert and repair logs. A missing path is one line on stderr and exit status 2
+(usage), a corrupt or foreign file one line and exit status 3 (rig.cli.main lists them).
 """
 
 from __future__ import annotations
@@ -16,7 +16,13 @@ from pathlib import Path
 from typing import Any
 
 from rig.bus.config import add_bus_arguments, bus_options
-from rig.cli.args import add_plant_arguments, can_id_arg, gains_arg
+from rig.cli.args import (
+    add_force_argument,
+    add_plant_arguments,
+    can_id_arg,
+    gains_arg,
+    refuse_existing,
+)
 from rig.errors import BusError, ConfigError
 
 DIFFERENT = 1  # exit status of a re-simulation that does not reproduce the log
@@ -93,9 +99,11 @@ def add_parsers(sub: Any) -> None:
                    help=".csv: the signal topics the nodes logged instead of the DBC decoding")
     q.add_argument("--dbc", type=Path,
                    help=".csv: another DBC than the rig's for the log's scaling")
+    add_force_argument(q)
     q = logs.add_parser("recover", help="a complete, indexed log from a truncated one")
     q.add_argument("broken", type=Path, metavar="BROKEN.mcap")
     q.add_argument("fixed", type=Path, metavar="FIXED.mcap")
+    add_force_argument(q)
 
 
 
@@ -224,8 +232,7 @@ def _info(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(info.as_dict(), indent=2, default=str))
         return 0
-    state = "finished" if info.finished else "not finished (no summary: run dip-rig log recover)"
-    print(f"{info.path}: {info.size_bytes} bytes, {state}")
+    print(f"{info.path}: {info.size_bytes} bytes, {info.state}")
     print(f"Duration: {info.duration_ns * 1e-9:.6f} s "
           f"({info.first_ns * 1e-9:.6f} .. {info.last_ns * 1e-9:.6f} s)")
     print("Channels:")
@@ -262,6 +269,7 @@ def _info(args: argparse.Namespace) -> int:
 
 def _export(args: argparse.Namespace) -> int:
     log = _readable(args.log)
+    refuse_existing(args.out, force=args.force)
     suffix = args.out.suffix.lower()
     if suffix == ".csv":
         if args.logged_signals:
@@ -288,11 +296,19 @@ def _export(args: argparse.Namespace) -> int:
 def _recover(args: argparse.Namespace) -> int:
     from rig.logs.reader import recover
 
-    report = recover(_readable(args.broken), args.fixed)
-    if report.source_complete:
-        note = "the source was already complete"
-    else:
-        note = f"{report.bytes_lost} bytes of a cut-off chunk lost"
+    broken = _readable(args.broken)
+    refuse_existing(args.fixed, force=args.force)
+    report = recover(broken, args.fixed)
+    notes = []
+    if report.chunks_lost:
+        notes.append(f"{report.chunks_lost} damaged chunks left out")
+    if report.bytes_lost:
+        notes.append(f"{report.bytes_lost} bytes of "
+                     + ("a cut-off chunk " if not report.source_complete else "")
+                     + ("and damaged chunks " if report.chunks_lost else "") + "lost")
+    elif not report.source_complete:
+        notes.append("the source's writer did not finish it; nothing was lost")
+    note = "; ".join(notes) or "the source was already complete and undamaged"
     print(f"{report.destination}: {report.messages} messages ({report.frames} frames, "
           f"{report.chunks} chunks, {report.metadata_records} metadata records) from "
           f"{report.source}; {note}")

@@ -201,7 +201,7 @@ def test_cli_dry_run_and_json(capsys: pytest.CaptureFixture[str], tmp_path: Path
     report = json.loads(capsys.readouterr().out)
     assert [d["node_id"] for d in report["devices"]] == [1, 2, 3] and report["dry_run"]
     bad = third_party_eds(tmp_path, without="6072")
-    assert main(["bringup", "--dry-run", "--nodes", "1", "--eds", str(bad)]) == 2
+    assert main(["bringup", "--dry-run", "--nodes", "1", "--eds", str(bad)]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["dip-rig bringup: error: node 1: the drive lacks required object 0x6072 "
                    "(max torque)"]
@@ -209,6 +209,6 @@ def test_cli_dry_run_and_json(capsys: pytest.CaptureFixture[str], tmp_path: Path
 
 def test_cli_timeout_is_one_line(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bringup", "--interface", "virtual", "--channel", "nobody-here",
-                 "--boot-timeout", "0.2"]) == 2
+                 "--boot-timeout", "0.2"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "node 1: no boot-up message within 0.2 s" in err[0]

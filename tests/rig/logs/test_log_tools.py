@@ -9,6 +9,7 @@ import math
 import os
 import subprocess
 import sys
+from datetime import datetime
 from pathlib import Path
 
 import can
@@ -29,6 +30,7 @@ from rig.canopen.protocol import (
 from rig.cli.main import main
 from rig.logs.can_plugin import s_to_ns
 from rig.logs.reader import read_frames, read_metadata, topics
+from rig.logs.run_meta import start_epoch_ns
 from rig.logs.writer import RunLogWriter
 from rig.rig_config import RigConfig
 
@@ -60,9 +62,35 @@ def test_python_can_and_blf_see_the_frames_the_mcap_reader_returns(
     assert main(["log", "export", str(log), str(tmp_path / "run.blf")]) == 0
     blf = list(can.LogReader(tmp_path / "run.blf"))
     assert [fields(m) for m in blf] == [reader_fields(tf) for tf in frames]
-    # BLF counts ns; the export compensates python-can's truncation, so every time is exact
-    errors = [tf.rx_ns - s_to_ns(m.timestamp) for m, tf in zip(blf, frames, strict=True)]
-    assert set(errors) == {0}
+    # BLF counts ns from its header's start (the run's, to the ms); python-can reads back
+    # start + offset as a float of Unix seconds, so only to its ~0.24 us there
+    start = start_epoch_ns(read_metadata(log))
+    assert start is not None and start > 1.6e18  # a real date: after 2020
+    errors = [start + tf.rx_ns - s_to_ns(m.timestamp) for m, tf in zip(blf, frames, strict=True)]
+    assert max(map(abs, errors)) <= 500
+
+
+def test_a_virtual_time_export_is_dated_by_the_run_start(
+        rig_run_log: tuple[EpisodeResult, Path], frames: list[TimedFrame],
+        tmp_path: Path) -> None:
+    log = rig_run_log[1]
+    start = start_epoch_ns(read_metadata(log))
+    assert start is not None
+    asc = tmp_path / "run.asc"
+    assert main(["log", "export", str(log), str(asc)]) == 0
+    lines = asc.read_text().splitlines()
+    stamp = datetime.fromtimestamp(start * 1e-9)
+    date = stamp.strftime(can.ASCWriter.FORMAT_DATE.format(f"{stamp.microsecond // 1000:03d}"))
+    assert lines[0] == f"date {date}"
+    assert f"Begin Triggerblock {date}" in lines
+    first = next(line for line in lines if " Rx " in line)
+    assert float(first.split()[0]) == pytest.approx(frames[0].rx_ns * 1e-9, abs=1e-6)
+
+    candump = tmp_path / "run.log"
+    assert main(["log", "export", str(log), str(candump)]) == 0
+    first_line = candump.read_text().splitlines()[0]
+    t = float(first_line.split()[0].strip("()"))
+    assert t == pytest.approx((start + frames[0].rx_ns) * 1e-9, abs=1.5e-6)  # us, float
 
 
 @pytest.mark.parametrize("suffix", [".log", ".asc"])
@@ -74,10 +102,10 @@ def test_candump_and_asc_exports_hold_every_frame(
     back = list(can.LogReader(out))
     assert [(m.arbitration_id, bytes(m.data)) for m in back] == [
         (tf.frame.can_id, tf.frame.data) for tf in frames]
-    # Both keep 1 us; python-can reads ASC times back from the first frame.
+    # Both keep 1 us, from the run's start (ASC: python-can reads them back from its date)
     t0 = s_to_ns(back[0].timestamp) - frames[0].rx_ns
     assert max(abs(s_to_ns(m.timestamp) - t0 - tf.rx_ns)
-               for m, tf in zip(back, frames, strict=True)) <= 500
+               for m, tf in zip(back, frames, strict=True)) <= 1000  # t0 is rounded too
 
 
 def test_csv_export_decodes_with_the_dbc(rig_run_log: tuple[EpisodeResult, Path],
@@ -210,8 +238,33 @@ def test_recover_a_log_cut_short(rig_run_log: tuple[EpisodeResult, Path], frames
     back = list(read_frames(fixed))
     assert 0 < len(back) < len(frames) and back == frames[: len(back)]
     assert main(["log", "info", str(fixed), "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["metadata"]["recovery"]["source"] == str(cut)
+    info = json.loads(capsys.readouterr().out)
+    assert info["metadata"]["recovery"]["source"] == str(cut)
+    assert info["recovered"] and not info["finished"] and not info["failed"]
+    assert main(["log", "info", str(fixed)]) == 0
+    head = capsys.readouterr().out.splitlines()[0]
+    assert "recovered" in head and "not finished" not in head, head
     assert main(["replay", "--check", str(fixed)]) == 0  # what is left still re-simulates
+    assert main(["log", "recover", str(cut), str(fixed)]) == 2  # no overwrite without --force
+    assert "--force" in capsys.readouterr().err
+    assert main(["log", "recover", str(cut), str(fixed), "--force"]) == 0
+
+
+def test_recover_a_log_with_a_flipped_bit(
+        rig_run_log: tuple[EpisodeResult, Path], frames: list[TimedFrame], tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    damaged = bytearray(rig_run_log[1].read_bytes())
+    damaged[len(damaged) // 2] ^= 0x10  # inside a chunk: the file is mostly chunks
+    bad = tmp_path / "flipped.mcap"
+    bad.write_bytes(bytes(damaged))
+    fixed = tmp_path / "fixed.mcap"
+    assert main(["log", "recover", str(bad), str(fixed)]) == 0
+    assert "1 damaged chunks left out" in capsys.readouterr().out
+    back = list(read_frames(fixed))
+    assert 0 < len(frames) - len(back) < 400  # one 64 KiB chunk's worth, no more
+    assert main(["log", "info", str(fixed)]) == 0
+    head = capsys.readouterr().out.splitlines()[0]
+    assert "finished" in head and "recovered" in head and "1 damaged chunks" in head, head
 
 
 # -- files that are not logs ---------------------------------------------------------------
@@ -241,7 +294,7 @@ def _bad_files(tmp: Path, good: Path) -> dict[str, Path]:
     ["log", "recover", "{}", "fixed.mcap"], ["replay", "--interface", "virtual", "--rate", "0"],
     ["replay", "--check"], ["replay", "--plant"],
 ], ids=lambda a: " ".join(a).replace(" {}", ""))
-def test_bad_files_give_one_line_and_exit_2(
+def test_bad_files_give_one_line_and_exit_2_or_3(
         rig_run_log: tuple[EpisodeResult, Path], tmp_path: Path, argv: list[str],
         capsys: pytest.CaptureFixture[str]) -> None:
     for what, path in _bad_files(tmp_path, rig_run_log[1]).items():
@@ -250,7 +303,11 @@ def test_bad_files_give_one_line_and_exit_2(
         args = [str(path) if a == "{}" else a for a in args]
         if "{}" not in argv:
             args.append(str(path))
-        assert main(args) == 2, what
+        if argv[:2] == ["log", "recover"] and what == "flipped chunk":
+            continue  # recovered: test_recover_a_log_with_a_flipped_bit
+        # 2: a path that is no file (usage); 3: a file that is no log (runtime error)
+        expected = 2 if what in ("missing", "a directory") else 3
+        assert main(args) == expected, what
         err = capsys.readouterr().err.strip()
         assert err.count("\n") == 0 and "error:" in err, (what, err)
         assert not (tmp_path / "out.blf").exists() and not (tmp_path / "fixed.mcap").exists()
@@ -265,5 +322,5 @@ def test_a_python_can_log_has_frames_but_nothing_to_resimulate(
                                                    arbitration_id=0x123, data=bytes([i])))
     assert main(["log", "info", str(log)]) == 0
     assert "assumed, --bitrate" in capsys.readouterr().out
-    assert main(["replay", "--check", str(log)]) == 2
+    assert main(["replay", "--check", str(log)]) == 3  # a LogFormatError: runtime error
     assert "no 'config' metadata" in capsys.readouterr().err
