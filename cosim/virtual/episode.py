@@ -27,6 +27,7 @@ from rig.plant_params import PlantParams
 from rig.rig_config import NS, ControllerConfig, RigConfig, seconds_to_ns
 
 DEG = math.pi / 180
+PRUNED = "pruned: the ISE passed its bound"
 
 
 def start_state(x0_m: float, theta1_deg: float, theta2_deg: float) -> tuple[float, ...]:
@@ -93,6 +94,7 @@ class EpisodeResult:
     drive: dict[str, object]
     loop_delay: dict[str, dict[str, float]] | None = None
     log_path: str | None = None
+    pruned: bool = False  # stopped when the ISE passed ``ise_bound`` (run_episode)
 
     def as_dict(self) -> dict[str, object]:
         return asdict(self)
@@ -106,13 +108,15 @@ class EpisodeWatch:
     """
 
     def __init__(self, cfg: PlantRunConfig, on_progress: Callable[[float], None] | None,
-                 step_ns: int) -> None:
+                 step_ns: int, ise_bound: float | None = None) -> None:
         self.fall = cfg.fall_angle_deg * DEG
         self.tail_from = seconds_to_ns(max(cfg.duration_s - 1.0, 0.0), "tail")
         self.peak = [0.0, 0.0, 0.0]  # max |x|, |theta1|, |theta2| over the run
         self.tail = [0.0, 0.0, 0.0]  # the same over the last second
         self.limit = track_end_m(cfg.params.track_limit)
         self.ise = 0.0  # sum over states of the integral of x_i^2 (SI units, s)
+        # the running ISE never decreases: past the bound, the run can only end above it
+        self.ise_bound = math.inf if ise_bound is None else ise_bound
         self.dt = step_ns * 1e-9
         self.on_progress = on_progress
         self.next_progress = NS // 10
@@ -139,6 +143,8 @@ class EpisodeWatch:
             return "fell: a link passed the fall angle"
         if ax >= self.limit:
             return "fell: the cart hit the end of the track"
+        if self.ise > self.ise_bound:
+            return PRUNED
         return None
 
 
@@ -162,8 +168,12 @@ def config_record(run: PlantRunConfig | None, controller: ControllerConfig | Non
 def run_episode(cfg: EpisodeConfig, *, plant: Plant | None = None, log_path: Path | None = None,
                 on_progress: Callable[[float], None] | None = None,
                 chunk_size: int = 64 * 1024, measure_delay: bool = True,
-                controller_node: ControllerNode | None = None) -> EpisodeResult:
+                controller_node: ControllerNode | None = None,
+                ise_bound: float | None = None) -> EpisodeResult:
     """Run one episode; with ``log_path``, log every frame, signal and plant state to MCAP.
+
+    With ``ise_bound``, the episode stops at the first plant step whose running ISE exceeds it
+    (unless a fall ends it there): the result is then ``pruned``, its ``ise`` the ISE so far.
 
     With a log and ``measure_delay``, the loop delay is then measured from the log's frames.
     ``controller_node`` (fresh, not yet attached, built for ``cfg.rig``) replaces the plain
@@ -186,7 +196,7 @@ def run_episode(cfg: EpisodeConfig, *, plant: Plant | None = None, log_path: Pat
                                                      delay_made_by="virtual bus model",
                                                      controller_node=node_class))
                 log.metadata("provenance", provenance(plant))
-            watch = EpisodeWatch(cfg, on_progress, cfg.rig.plant_step_ns)
+            watch = EpisodeWatch(cfg, on_progress, cfg.rig.plant_step_ns, ise_bound)
             master = VirtualTimeMaster(plant, cfg.rig, log=log, observer=watch)
             drive = SimulatedDrive(cfg.rig, master)
             master.add_nodes([drive, SimulatedEncoder(cfg.rig, master, upper=False),
@@ -212,7 +222,8 @@ def episode_result(cfg: PlantRunConfig, stats: RunStats, watch: EpisodeWatch, wa
                    controller: dict[str, object], drive: dict[str, object]) -> EpisodeResult:
     """Judge a run from its stats and watch; ``wall`` in s, the summaries of the nodes."""
     sim = stats.end_ns * 1e-9
-    fell = stats.stop_reason is not None
+    pruned = stats.stop_reason == PRUNED
+    fell = stats.stop_reason is not None and not pruned
     hold = cfg.hold_angle_deg * DEG
     tail = watch.tail
     stabilized = (not fell and sim >= cfg.duration_s - 1e-9 and tail[1] < hold
@@ -226,4 +237,4 @@ def episode_result(cfg: PlantRunConfig, stats: RunStats, watch: EpisodeWatch, wa
         max_cart_m=watch.peak[0], sim_time_s=sim, wall_time_s=wall,
         real_time_factor=sim / wall if wall > 0 else float("inf"), frames=stats.frames,
         bus_load=stats.bus_busy_ns / stats.end_ns if stats.end_ns else 0.0,
-        controller=controller, drive=drive)
+        controller=controller, drive=drive, pruned=pruned)

@@ -53,7 +53,9 @@ class VirtualEpisodeRunner:
         return self.template.duration_s
 
     def run(self, controller: ControllerConfig, added_delay_s: float, *,
-            log_path: Path | None = None, measure_delay: bool = False) -> EpisodeResult:
+            log_path: Path | None = None, measure_delay: bool = False,
+            ise_bound: float | None = None) -> EpisodeResult:
         cfg = replace(with_added_delay(self.template, added_delay_s), controller=controller)
         plant = self.plant or worker_plant(cfg.rig.plant_step_ns)
-        return run_episode(cfg, plant=plant, log_path=log_path, measure_delay=measure_delay)
+        return run_episode(cfg, plant=plant, log_path=log_path, measure_delay=measure_delay,
+                           ise_bound=ise_bound)

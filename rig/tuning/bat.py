@@ -55,6 +55,8 @@ Vector = NDArray[np.float64]
 Fitness = Callable[[np.ndarray], float]
 BatchFitness = Callable[[list[np.ndarray]], list[float]]
 GenerationHook = Callable[[int, float, np.ndarray], None]
+# positions and per-position bounds -> per position (value, pruned); see bat_minimize
+BoundedBatchFitness = Callable[[list[np.ndarray], list[float]], list[tuple[float, bool]]]
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,6 +66,8 @@ class BatResult:
     history[t] is the best fitness after generation t (0 = the initial population), so it has
     generations + 1 entries and never increases. ``evaluated`` holds every (x, F(x)) pair in
     evaluation order; ``evaluations`` is its length, population * (generations + 1).
+    ``pruned`` holds the indices into ``evaluated`` of the evaluations that were stopped early
+    (``evaluate_bounded``): their value there is a lower bound of F(x), not F(x) itself.
     """
 
     best_x: Vector
@@ -71,6 +75,7 @@ class BatResult:
     history: tuple[float, ...]
     evaluations: int
     evaluated: tuple[tuple[Vector, float], ...]
+    pruned: tuple[int, ...] = ()
 
 
 def _frozen(x: np.ndarray) -> Vector:
@@ -144,17 +149,50 @@ def _evaluator(fitness: Fitness | None,
     return run
 
 
+def _bounded_evaluator(evaluate_bounded: BoundedBatchFitness
+                       ) -> Callable[[Vector, Vector], tuple[Vector, NDArray[np.bool_]]]:
+    """Wraps a bounded batch evaluation: checks its promise, NaN read as +inf."""
+
+    def run(positions: Vector, limits: Vector) -> tuple[Vector, NDArray[np.bool_]]:
+        xs = [_frozen(x) for x in positions]
+        out = list(evaluate_bounded(xs, [float(b) for b in limits]))
+        if len(out) != len(xs):
+            raise ConfigError(f"evaluate_bounded returned {len(out)} values for "
+                              f"{len(xs)} positions")
+        values = np.array([float(v) for v, _ in out], dtype=np.float64)
+        pruned = np.array([bool(p) for _, p in out], dtype=bool)
+        values[np.isnan(values)] = np.inf
+        if np.any(pruned & ~(values > limits)):
+            raise ConfigError("evaluate_bounded pruned an evaluation without a value above "
+                              "its bound")
+        return values, pruned
+
+    return run
+
+
 def bat_minimize(fitness: Fitness | None, bounds: Sequence[tuple[float, float]], *,
                  population: int = 20, generations: int = 20, loudness: float = 0.5,
                  pulse_rate: float = 0.5, f_min: float = 0.0, f_max: float = 2.0,
                  alpha: float = 0.9, gamma: float = 0.9, seed: int = 0,
                  evaluate_batch: BatchFitness | None = None,
+                 evaluate_bounded: BoundedBatchFitness | None = None,
                  on_generation: GenerationHook | None = None) -> BatResult:
     """Minimize ``fitness`` over the box ``bounds`` with Yang's bat algorithm (module docstring).
 
     ``evaluate_batch`` replaces ``fitness`` when given: it receives one generation's positions
     (read-only arrays, in bat order) and must return their fitness values in the same order.
     ``on_generation(t, best_fitness, best_x)`` is called after generation t = 0 .. generations.
+
+    ``evaluate_bounded`` replaces both, and allows exact pruning: it receives the positions and
+    one bound per position, and returns per position ``(value, pruned)``: ``(F(x), False)``,
+    or ``(lower, True)`` with F(x) >= lower > bound (the evaluation was stopped once it could
+    only end above its bound). The bound is what the run's decisions need to know: a new
+    solution of bat i changes something only if F_new <= F_best (the global best) or if it is
+    accepted, i.e. rand_i < A_i (drawn before the batch: the stream is the same) and
+    F_new <= F_i. So bound_i = max(F_best, F_i if rand_i < A_i else -inf), and a value above
+    it changes no acceptance, no best and no history: the run is bit for bit the run without
+    pruning, except that ``evaluated`` holds the lower bounds of the ``pruned`` evaluations.
+    The initial population is never pruned (its values become the bats' F_i).
     Raises ConfigError for invalid settings.
     """
     lo, hi = _check_bounds(bounds)
@@ -163,10 +201,13 @@ def bat_minimize(fitness: Fitness | None, bounds: Sequence[tuple[float, float]],
     _check_settings(loudness, pulse_rate, f_min, f_max, alpha, gamma)
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
-    evaluate = _evaluator(fitness, evaluate_batch)
+    bounded = _bounded_evaluator(evaluate_bounded) if evaluate_bounded is not None else None
+    evaluate = (_evaluator(fitness, evaluate_batch) if bounded is None else
+                lambda xs: bounded(xs, np.full(len(xs), np.inf))[0])
     rng = np.random.default_rng(int(seed))
     n, dim = int(population), lo.size
     evaluated: list[tuple[Vector, float]] = []
+    pruned: list[int] = []
 
     def record(positions: Vector, values: Vector) -> None:
         evaluated.extend((_frozen(x), float(v)) for x, v in zip(positions, values, strict=True))
@@ -192,11 +233,18 @@ def bat_minimize(fitness: Fitness | None, bounds: Sequence[tuple[float, float]],
         eps = rng.uniform(-1.0, 1.0, (n, dim))
         cand[walk] = best_x + eps[walk] * A.mean()
         np.clip(cand, lo, hi, out=cand)
+        # the acceptance draws, made here (nothing is drawn in between: the same stream)
+        loud = rng.random(n) < A
         # 2. one batch
-        new_fit = evaluate(cand)
+        if bounded is None:
+            new_fit = evaluate(cand)
+        else:
+            limits = np.maximum(best_f, np.where(loud, fit, -np.inf))
+            new_fit, cut = bounded(cand, limits)
+            pruned.extend(len(evaluated) + int(i) for i in np.flatnonzero(cut))
         record(cand, new_fit)
         # 3. acceptance (per bat, independent of the other bats' outcomes)
-        accept = (rng.random(n) < A) & (new_fit <= fit)
+        accept = loud & (new_fit <= fit)
         x[accept], fit[accept] = cand[accept], new_fit[accept]
         A[accept] *= alpha
         r[accept] = pulse_rate * (1.0 - math.exp(-gamma * t))
@@ -209,4 +257,5 @@ def bat_minimize(fitness: Fitness | None, bounds: Sequence[tuple[float, float]],
             on_generation(t, best_f, _frozen(best_x))
 
     return BatResult(best_x=_frozen(best_x), best_fitness=best_f, history=tuple(history),
-                     evaluations=len(evaluated), evaluated=tuple(evaluated))
+                     evaluations=len(evaluated), evaluated=tuple(evaluated),
+                     pruned=tuple(pruned))

@@ -36,6 +36,11 @@ class EpisodeOutcome(Protocol):
     @property
     def ise(self) -> float: ...
 
+    @property
+    def pruned(self) -> bool:
+        """Stopped early because its ISE passed the run's ``ise_bound`` (then ``ise`` is the
+        ISE so far, and the episode neither fell nor stabilized as far as it ran)."""
+
     def as_dict(self) -> dict[str, object]: ...
 
 
@@ -55,7 +60,9 @@ class EpisodeRunner(Protocol):
         """How long an episode runs unless the pendulum falls first, s."""
 
     def run(self, controller: ControllerConfig, added_delay_s: float, *,
-            log_path: Path | None = None, measure_delay: bool = False) -> EpisodeOutcome:
+            log_path: Path | None = None, measure_delay: bool = False,
+            ise_bound: float | None = None) -> EpisodeOutcome:
         """One episode with ``controller`` and ``added_delay_s`` (s) on the command path;
         with ``log_path``, every frame is logged there (and, with ``measure_delay``, the
-        loop delay measured from it)."""
+        loop delay measured from it). With ``ise_bound``, the episode may stop (``pruned``)
+        as soon as its running ISE exceeds the bound, unless it fell at that step."""

@@ -10,6 +10,13 @@ dominant pair on a pendulum pole) score ``INVALID_PENALTY``.
 
 ``delay_s`` is the latency added on the command path; the bus adds its own transmission
 times (about 1.2 ms at 500 kbit/s), which the loop also really has.
+
+Exact pruning (``prune=True``, the default): the bat says, per candidate, the fitness above
+which the candidate cannot change the run (rig.tuning.bat.bat_minimize, ``evaluate_bounded``).
+An episode's running ISE never decreases, and a fall scores at least FALL_PENALTY, so once the
+running ISE passes a bound below FALL_PENALTY the episode's fitness is sure to end above it:
+the episode stops there and reports min(ISE so far, FALL_PENALTY), marked pruned. The best,
+its fitness, the history and every acceptance are those of the unpruned run.
 """
 
 from __future__ import annotations
@@ -61,11 +68,13 @@ class TuningResult:
     wall_time_s: float
     best_episode: dict[str, Any]
     bat: BatResult
+    pruned: int = 0  # fitness episodes stopped early (exact pruning)
 
     def summary(self) -> dict[str, Any]:
         return {"found": self.found, "zeta": self.zeta, "wn": self.wn, "fitness": self.fitness,
                 "gains": list(self.gains), "history": list(self.history),
-                "evaluations": self.evaluations, "wall_time_s": self.wall_time_s,
+                "evaluations": self.evaluations, "pruned": self.pruned,
+                "wall_time_s": self.wall_time_s,
                 "best_episode": self.best_episode}
 
 
@@ -85,13 +94,30 @@ def episode_fitness(runner: EpisodeRunner, added_delay_s: float, x: tuple[float,
 
     With ``log_dir``, every episode writes its own MCAP log there (named by its candidate).
     """
-    zeta, wn = float(x[0]), float(x[1])
+    return bounded_episode_fitness(runner, added_delay_s, (x, None), log_dir)[0]
+
+
+def bounded_episode_fitness(runner: EpisodeRunner, added_delay_s: float,
+                            job: tuple[tuple[float, float], float | None],
+                            log_dir: Path | None = None) -> tuple[float, bool]:
+    """``(fitness, False)`` of the candidate ``job[0]``, or ``(lower, True)`` with
+    fitness >= lower > ``job[1]`` when the episode was stopped early (the bound is a float
+    or None)."""
+    (zeta, wn), bound = (float(job[0][0]), float(job[0][1])), job[1]
     try:
         controller = runner_controller(runner, zeta, wn)
     except ConfigError:
-        return INVALID_PENALTY
+        return INVALID_PENALTY, False
     log = log_dir / f"zeta{zeta:.9f}-wn{wn:.9f}.mcap" if log_dir is not None else None
-    return fitness_of(runner.run(controller, added_delay_s, log_path=log), runner.duration_s)
+    # above FALL_PENALTY a fall could still score below the bound: no pruning there
+    ise_bound = bound if bound is not None and bound < FALL_PENALTY else None
+    if ise_bound is None:
+        result = runner.run(controller, added_delay_s, log_path=log)
+    else:
+        result = runner.run(controller, added_delay_s, log_path=log, ise_bound=ise_bound)
+    if result.pruned:
+        return min(float(result.ise), FALL_PENALTY), True
+    return fitness_of(result, runner.duration_s), False
 
 
 def fitness_of(result: EpisodeOutcome, duration_s: float) -> float:
@@ -102,24 +128,35 @@ def fitness_of(result: EpisodeOutcome, duration_s: float) -> float:
 
 def tune_on_rig(spec: TuningSpec, runner: EpisodeRunner, *, executor: Executor | None = None,
                 on_generation: Callable[[int, float, np.ndarray], None] | None = None,
-                best_log: Path | None = None, log_dir: Path | None = None) -> TuningResult:
+                best_log: Path | None = None, log_dir: Path | None = None,
+                prune: bool = True) -> TuningResult:
     """Run the bat algorithm with ``runner``'s episodes as fitness, ``spec.delay_s`` added on
     the command path of each.
 
     ``best_log``: the MCAP log of the best candidate's final episode; ``log_dir``: a log of
-    every fitness episode (what the tuning benchmark measures).
+    every fitness episode (what the tuning benchmark measures; pruned episodes' logs end
+    where they were stopped). ``prune``: stop the episodes that can no longer change the
+    result (module docstring); False runs every episode to its end.
     """
     executor = executor or InlineExecutor()
     fitness = functools.partial(episode_fitness, runner, spec.delay_s, log_dir=log_dir)
+    bounded = functools.partial(bounded_episode_fitness, runner, spec.delay_s, log_dir=log_dir)
 
     def evaluate_batch(xs: list[np.ndarray]) -> list[float]:
         return list(executor.map(fitness, [tuple(float(v) for v in x) for x in xs]))
+
+    def evaluate_bounded(xs: list[np.ndarray], limits: list[float]) -> list[tuple[float, bool]]:
+        jobs = [((float(x[0]), float(x[1])), None if limit == float("inf") else limit)
+                for x, limit in zip(xs, limits, strict=True)]
+        return list(executor.map(bounded, jobs))
 
     started = time.perf_counter()
     bat = bat_minimize(None, spec.bounds, population=spec.population,
                        generations=spec.generations, loudness=spec.loudness,
                        pulse_rate=spec.pulse_rate, seed=spec.seed,
-                       evaluate_batch=evaluate_batch, on_generation=on_generation)
+                       evaluate_batch=None if prune else evaluate_batch,
+                       evaluate_bounded=evaluate_bounded if prune else None,
+                       on_generation=on_generation)
     wall = time.perf_counter() - started
     zeta, wn = float(bat.best_x[0]), float(bat.best_x[1])
     try:
@@ -136,4 +173,4 @@ def tune_on_rig(spec: TuningSpec, runner: EpisodeRunner, *, executor: Executor |
                         gains=controller.gains if controller else (),
                         history=tuple(float(h) for h in bat.history),
                         evaluations=int(bat.evaluations), wall_time_s=wall,
-                        best_episode=best, bat=bat)
+                        best_episode=best, bat=bat, pruned=len(bat.pruned))

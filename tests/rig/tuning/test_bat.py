@@ -196,3 +196,71 @@ def test_bad_inputs_raise_config_error(kwargs: dict[str, Any]) -> None:
 def test_a_batch_of_the_wrong_length_raises_config_error() -> None:
     with pytest.raises(ConfigError):
         bat_minimize(None, [(0.0, 1.0)], population=3, evaluate_batch=lambda xs: [0.0])
+
+
+# ---- exact pruning ---------------------------------------------------------------------------
+
+
+def _pruning(fn: Any, margin: Any) -> Any:
+    """A bounded evaluation that prunes every value above its bound, reporting a lower bound
+    strictly between the bound and the true value (``margin`` picks where)."""
+    calls = {"pruned": 0}
+
+    def evaluate(xs: list[np.ndarray], limits: list[float]) -> list[tuple[float, bool]]:
+        out = []
+        for x, limit in zip(xs, limits, strict=True):
+            value = fn(x)
+            if value > limit:
+                calls["pruned"] += 1
+                low = limit + margin() * (value - limit)
+                out.append((low if low > limit else value, True))
+            else:
+                out.append((value, False))
+        return out
+
+    return evaluate, calls
+
+
+@pytest.mark.parametrize("seed", range(12))
+@pytest.mark.parametrize("fn", [sphere, rastrigin])
+def test_pruned_run_is_the_unpruned_run(fn: Any, seed: int) -> None:
+    kwargs: dict[str, Any] = dict(population=15, generations=25, seed=seed)
+    trace_plain: list[tuple[int, float, bytes]] = []
+    trace_pruned: list[tuple[int, float, bytes]] = []
+    plain = bat_minimize(fn, [(-5.0, 5.0)] * 2, **kwargs, on_generation=lambda t, f, x:
+                         trace_plain.append((t, f, x.tobytes())))
+    rng = np.random.default_rng(seed + 100)  # a lower bound anywhere above the bound
+    evaluate, calls = _pruning(fn, lambda: float(rng.random()))
+    pruned = bat_minimize(None, [(-5.0, 5.0)] * 2, **kwargs, evaluate_bounded=evaluate,
+                          on_generation=lambda t, f, x: trace_pruned.append((t, f, x.tobytes())))
+    assert calls["pruned"] > 0 and len(pruned.pruned) == calls["pruned"]
+    assert trace_pruned == trace_plain
+    assert (pruned.best_x.tobytes(), pruned.best_fitness, pruned.history) == \
+        (plain.best_x.tobytes(), plain.best_fitness, plain.history)
+    # every candidate of every generation is where the unpruned run put it (so every velocity,
+    # acceptance, loudness and pulse rate was the same); values differ only where pruned,
+    # and there they are lower bounds
+    cut = set(pruned.pruned)
+    for i, ((xa, fa), (xb, fb)) in enumerate(zip(pruned.evaluated, plain.evaluated,
+                                                  strict=True)):
+        assert xa.tobytes() == xb.tobytes()
+        assert (fa < fb) if i in cut else (fa == fb)
+    assert min(cut) >= 15  # the initial population is never pruned
+
+
+def test_pruning_with_the_tightest_lower_bound_is_still_the_unpruned_run() -> None:
+    evaluate, calls = _pruning(sphere, lambda: 1e-300)  # barely above the bound
+    pruned = bat_minimize(None, [(-5.0, 5.0)] * 2, seed=7, evaluate_bounded=evaluate)
+    plain = bat_minimize(sphere, [(-5.0, 5.0)] * 2, seed=7)
+    assert calls["pruned"] > 0
+    assert (pruned.best_x.tobytes(), pruned.best_fitness, pruned.history) == \
+        (plain.best_x.tobytes(), plain.best_fitness, plain.history)
+    assert [x.tobytes() for x, _ in pruned.evaluated] == [x.tobytes() for x, _ in plain.evaluated]
+
+
+def test_a_pruned_value_not_above_its_bound_raises_config_error() -> None:
+    def liar(xs: list[np.ndarray], limits: list[float]) -> list[tuple[float, bool]]:
+        return [(min(limit, 0.0), True) for limit in limits]
+
+    with pytest.raises(ConfigError, match="bound"):
+        bat_minimize(None, [(-1.0, 1.0)], population=3, generations=1, evaluate_bounded=liar)

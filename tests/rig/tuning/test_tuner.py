@@ -63,3 +63,20 @@ def test_every_executor_gives_the_same_tuning(kind: str, request: pytest.Fixture
         [(tuple(x), f) for x, f in reference.bat.evaluated]
     assert (other.zeta, other.wn, other.fitness) == (reference.zeta, reference.wn,
                                                      reference.fitness)
+
+
+def test_pruned_tuning_is_the_unpruned_tuning() -> None:
+    spec = replace(SMALL, population=8, generations=4)
+    plain = tune_on_rig(spec, RUNNER, prune=False)
+    pruned = tune_on_rig(spec, RUNNER)
+    assert pruned.pruned > 0 and plain.pruned == 0
+    assert (pruned.zeta, pruned.wn, pruned.fitness, pruned.history, pruned.gains) == \
+        (plain.zeta, plain.wn, plain.fitness, plain.history, plain.gains)
+    assert pruned.best_episode == {**plain.best_episode,
+                                   "wall_time_s": pruned.best_episode["wall_time_s"],
+                                   "real_time_factor": pruned.best_episode["real_time_factor"]}
+    cut = set(pruned.bat.pruned)
+    for i, ((xa, fa), (xb, fb)) in enumerate(zip(pruned.bat.evaluated, plain.bat.evaluated,
+                                                  strict=True)):
+        assert xa.tobytes() == xb.tobytes()  # so every acceptance was the same
+        assert (fa < fb or fa == fb == FALL_PENALTY) if i in cut else fa == fb
