@@ -9,13 +9,14 @@ Call sequence::
     plant.close()
 
 ``start`` raises PlantError (with the FMU's own message, e.g. the offending parameter) when the
-FMU refuses. ``step`` is the hot path: three raw ctypes calls on preallocated buffers, no fmpy
-wrapper layers, no allocation. Time is kept as an integer count of nanoseconds.
+FMU refuses. ``step`` is the hot path: raw ctypes calls on preallocated buffers, no fmpy wrapper
+layers, no allocation. Time is kept as an integer count of nanoseconds.
 """
 
 from __future__ import annotations
 
 import ctypes
+import math
 import shutil
 import weakref
 from collections.abc import Iterator, Sequence
@@ -147,6 +148,7 @@ class Plant:
         self._force = (ctypes.c_double * 1)()
         self._vr_state = (ctypes.c_uint * 6)(*[BY_NAME[n].vr for n in OUTPUT_NAMES])
         self._state = (ctypes.c_double * 6)()
+        self._stale = False  # the FMU has stepped since _state was read
         self._limit_guard = 0.0  # |x| from which at_limit asks the FMU (set by start)
         self._step_s = self.step_ns * 1e-9
 
@@ -184,6 +186,7 @@ class Plant:
         finally:
             self._started = True
         self._time_ns = 0
+        self._force[0] = math.nan  # the reset FMU holds its start value: send the first force
         self._read_state()
 
     def step(self, force_n: float, dt_ns: int | None = None) -> None:
@@ -192,30 +195,67 @@ class Plant:
         Then read the state. Shorter steps let a master stop exactly at an event between
         grid points; the FMU splits any step into RK4 sub-steps no longer than its sub-step.
         """
-        self._force[0] = force_n
-        h = self._handle
-        t_s = self._time_ns * 1e-9
         if dt_ns is None:
             dt_ns = self.step_ns
-        elif dt_ns <= 0:
+        self._send_force(force_n)
+        self.step_held(force_n, dt_ns)
+        self._read_state()
+
+    def step_held(self, force_n: float, dt_ns: int) -> None:
+        """``step`` for a caller that alone drives the FMU (the stepper): the force is sent
+        only when it differs from the one last sent (an FMU input keeps its value), and the
+        state is read only when asked for (``state``, ``at_limit``). The FMU's answers are
+        those of ``step``; after touching ``fmu`` directly (FMU state), use ``step``."""
+        if dt_ns <= 0:
             raise ConfigError(f"a plant step must be positive, got {dt_ns} ns")
-        dt_s = dt_ns * 1e-9
+        if force_n != self._force[0] or force_n == 0.0:  # 0.0: -0.0 is sent as given
+            self._send_force(force_n)
+        t_s = self._time_ns * 1e-9
         if self.fmi_version == 2:
-            self._set_real(h, self._vr_force, 1, self._force)
-            status = self._do_step(h, t_s, dt_s, 1)
+            status = self._do_step(self._handle, t_s, dt_ns * 1e-9, 1)
         else:
-            self._set_real(h, self._vr_force, 1, self._force, 1)
-            status = self._do_step(h, t_s, dt_s, True, *self._step3_out)
+            status = self._do_step(self._handle, t_s, dt_ns * 1e-9, True, *self._step3_out)
         if status > 1:
             raise PlantError(f"doStep failed at t={t_s:.6f} s: {'; '.join(self._messages)}")
         self._time_ns += dt_ns
-        self._read_state()
+        self._stale = True
+
+    def step_state(self, force_n: float, dt_ns: int) -> tuple[float, float, float, float,
+                                                              float, float]:
+        """``step_held(force_n, dt_ns)`` (``dt_ns`` > 0), then the state: the stepper's hot
+        path, with ``step_held``'s caveat."""
+        if force_n != self._force[0] or force_n == 0.0:
+            self._send_force(force_n)
+        h, t_s = self._handle, self._time_ns * 1e-9
+        if self.fmi_version == 2:
+            status = self._do_step(h, t_s, dt_ns * 1e-9, 1)
+            self._get_real(h, self._vr_state, 6, self._state)
+        else:
+            status = self._do_step(h, t_s, dt_ns * 1e-9, True, *self._step3_out)
+            self._get_real(h, self._vr_state, 6, self._state, 6)
+        if status > 1:
+            raise PlantError(f"doStep failed at t={t_s:.6f} s: {'; '.join(self._messages)}")
+        self._time_ns += dt_ns
+        self._stale = False
+        s = self._state
+        return (s[0], s[1], s[2], s[3], s[4], s[5])
+
+    def _send_force(self, force_n: float) -> None:
+        self._force[0] = force_n
+        if self.fmi_version == 2:
+            status = self._set_real(self._handle, self._vr_force, 1, self._force)
+        else:
+            status = self._set_real(self._handle, self._vr_force, 1, self._force, 1)
+        if status > 1:
+            self._force[0] = math.nan  # unknown: send the next one whatever it is
+            raise PlantError(f"setting the force failed: {'; '.join(self._messages)}")
 
     def _read_state(self) -> None:
         if self.fmi_version == 2:
             self._get_real(self._handle, self._vr_state, 6, self._state)
         else:
             self._get_real(self._handle, self._vr_state, 6, self._state, 6)
+        self._stale = False
 
     @property
     def time_ns(self) -> int:
@@ -224,11 +264,15 @@ class Plant:
 
     def state(self) -> tuple[float, float, float, float, float, float]:
         """[x, theta1, theta2, dx, dtheta1, dtheta2] after the last step (m, rad, m/s, rad/s)."""
+        if self._stale:
+            self._read_state()
         s = self._state
         return (s[0], s[1], s[2], s[3], s[4], s[5])
 
     def at_limit(self) -> bool:
         """Whether the cart is against an end stop (the FMU's ``at_limit`` output)."""
+        if self._stale:
+            self._read_state()
         if abs(self._state[0]) < self._limit_guard:  # only there can it be: skip the call
             return False
         if self.fmi_version == 2:
@@ -255,7 +299,9 @@ class Plant:
             _MESSAGE_SINKS.pop(id(self), None)
             # the bound library calls would now crash the process: refuse instead (instance
             # attributes, so the open plant's hot path pays no check)
+            self._stale = False  # state() keeps answering the last state read
             self.start = self.step = self.at_limit = self._closed  # type: ignore[method-assign]
+            self.step_state = self.step_held = self._closed  # type: ignore[method-assign]
         self._remove_unzipped()
 
     def _closed(self, *args: object, **kwargs: object) -> Any:

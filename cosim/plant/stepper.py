@@ -56,19 +56,28 @@ class PlantStepper:
 
     def advance(self, t_ns: int) -> None:
         """Step the FMU to exactly ``t_ns``: whole grid steps, then the part step to t_ns."""
-        plant, log, observer = self.plant, self._log, self._observer
-        while self.plant_ns < t_ns:
-            target = self.next_grid if self.next_grid <= t_ns else t_ns
-            plant.step(self.force, target - self.plant_ns)
-            self.plant_ns = target
-            if target == self.next_grid:
-                self.next_grid += self.step_ns
-                self.steps += 1
-                if log is not None or observer is not None:
-                    s = plant.state()
-                    if log is not None:
-                        log.plant_state(target + self._offset, s, self.force, plant.at_limit())
-                    if observer is not None and self.stop_reason is None:
-                        self.stop_reason = observer(target, s)
-                        if self.stop_reason is not None:
-                            self.stop_ns = target
+        plant_ns = self.plant_ns
+        if plant_ns >= t_ns:
+            return
+        plant, log, observer, force = self.plant, self._log, self._observer, self.force
+        next_grid = self.next_grid
+        watched = log is not None or observer is not None
+        while next_grid <= t_ns:  # whole grid steps (from a part step's end to the grid)
+            if watched:
+                s = plant.step_state(force, next_grid - plant_ns)
+                if log is not None:
+                    log.plant_state(next_grid + self._offset, s, force, plant.at_limit())
+                if observer is not None and self.stop_reason is None:
+                    self.stop_reason = observer(next_grid, s)
+                    if self.stop_reason is not None:
+                        self.stop_ns = next_grid
+            else:
+                plant.step_held(force, next_grid - plant_ns)
+            plant_ns = next_grid
+            next_grid += self.step_ns
+            self.steps += 1
+            # keep the attributes current: a failing step above leaves them right
+            self.plant_ns, self.next_grid = plant_ns, next_grid
+        if plant_ns < t_ns:  # the part step to an instant between grid points
+            plant.step_held(force, t_ns - plant_ns)
+            self.plant_ns = t_ns
