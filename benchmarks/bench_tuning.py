@@ -1,20 +1,24 @@
-"""A full 20 x 20 bat tuning with rig episodes against the same tuning on the paper's linear
-Pade model, side by side, with the paper's reported times next to them.
+"""A full 20 x 20 bat tuning with rig episodes: the plain serial run against the default
+(exact pruning, a process per CPU), side by side, with a local Dask cluster and the paper's
+linear Pade model next to them, and the paper's reported times.
 
-    .venv/bin/python benchmarks/bench_tuning.py [--delay 0.02] [--no-unlogged]
+    .venv/bin/python benchmarks/bench_tuning.py [--delay 0.02] [--seed 3] [--no-dask] [--logged]
 
-Rig, logged: every one of the 420 fitness episodes (10 s, 3 deg tilt, true delay added on the
-command path) runs with its own MCAP log in a temporary folder, every frame, plant state and
-controller signal written, as ``dip-rig tune`` could run them. Rig, unlogged: the tuner as it
-runs by default (``tune_on_rig``). Paper model: ``tune_paper`` with the sign-corrected Pade
-state, the same bat settings and seed. One core, in-process, one run each (a tuning is long
-enough that the spread between runs is small against the ratios shown).
+Baseline: ``tune_on_rig(..., prune=False)`` in this process, every one of the 420 fitness
+episodes (10 s, 3 deg tilt, true delay on the command path) run to its end, one after
+another. Default: what ``dip-rig tune`` does, ``tune_on_rig`` with ``make_executor("auto")``.
+Every row must find the same best (zeta, wn), the same best fitness and the same convergence
+history as the baseline; the table says whether it did. Ratios are wall time to the
+baseline's (below 1: faster). One run each, all in this script run, so a busy machine slows
+them alike; ``--logged`` adds the serial run with an MCAP log of every episode.
 """
 
 from __future__ import annotations
 
 import argparse
 import tempfile
+from collections.abc import Callable
+from concurrent.futures import Executor
 from pathlib import Path
 
 from _timing import table
@@ -23,50 +27,80 @@ from cosim.studies.paper_model import tune_paper
 from cosim.virtual.episode import EpisodeConfig
 from cosim.virtual.episode_runner import VirtualEpisodeRunner
 from rig.rig_config import ControllerConfig
-from rig.tuning.tuner import TuningSpec, tune_on_rig
+from rig.tuning.executors import InlineExecutor, make_executor, usable_cpus
+from rig.tuning.tuner import TuningResult, TuningSpec, tune_on_rig
 
 PAPER_TIMES_S = (3.928, 4.03, 11.073860)  # Table II, for its three delays
+
+
+def _same(a: TuningResult, b: TuningResult) -> bool:
+    return (a.zeta, a.wn, a.fitness, a.history) == (b.zeta, b.wn, b.fitness, b.history)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--delay", type=float, default=0.02, help="added delay, s")
-    ap.add_argument("--no-unlogged", action="store_true", help="skip the unlogged rig tuning")
+    ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--no-dask", action="store_true", help="skip the local Dask cluster run")
+    ap.add_argument("--logged", action="store_true",
+                    help="add the serial unpruned run with a log of every episode")
     args = ap.parse_args()
-    spec = TuningSpec(delay_s=args.delay)
-    template = VirtualEpisodeRunner(
+    spec = TuningSpec(delay_s=args.delay, seed=args.seed)
+    runner = VirtualEpisodeRunner(
         EpisodeConfig(controller=ControllerConfig(gains=(0.0,) * 6), duration_s=10.0))
 
-    with tempfile.TemporaryDirectory() as tmp:
-        logs = Path(tmp)
-        logged_run = tune_on_rig(spec, template, log_dir=logs)
-        logged, t_logged = logged_run.bat, logged_run.wall_time_s
-        files = list(logs.glob("*.mcap"))
-        log_bytes = sum(f.stat().st_size for f in files)
-    t_unlogged, same = None, ""
-    if not args.no_unlogged:
-        unlogged = tune_on_rig(spec, template)
-        t_unlogged = unlogged.wall_time_s
-        agree = unlogged.history == logged.history
-        same = f"same convergence as the logged run: {'yes' if agree else 'NO'}"
+    def run(executor: Executor, prune: bool, log_dir: Path | None = None) -> TuningResult:
+        return tune_on_rig(spec, runner, executor=executor, prune=prune, log_dir=log_dir)
+
+    base = run(InlineExecutor(), prune=False)
+    results: list[tuple[str, TuningResult]] = []
+
+    def add(name: str, make: Callable[[], tuple[Executor, Callable[[], None]]],
+            prune: bool = True) -> None:
+        executor, release = make()
+        try:
+            results.append((name, run(executor, prune)))
+        finally:
+            release()
+
+    add("exact pruning, in-process", lambda: (InlineExecutor(), lambda: None))
+    add(f"default: pruning + auto ({usable_cpus()} CPUs)", lambda: make_executor("auto"))
+    add("no pruning, auto executor", lambda: make_executor("auto"), prune=False)
+    if not args.no_dask:
+        try:
+            from distributed import LocalCluster
+        except ImportError:
+            print("(no dask[distributed] here: the Dask row is skipped)")
+        else:
+            with LocalCluster(n_workers=usable_cpus(), threads_per_worker=1, processes=True,
+                              dashboard_address=None) as cluster:
+                address = cluster.scheduler_address.removeprefix("tcp://")
+                add(f"pruning, local Dask cluster ({usable_cpus()} workers)",
+                    lambda: make_executor(f"dask://{address}"))
+    if args.logged:
+        with tempfile.TemporaryDirectory() as tmp:
+            results.append(("serial unpruned, every episode logged to MCAP",
+                            run(InlineExecutor(), prune=False, log_dir=Path(tmp))))
     pade = tune_paper(spec.delay_s, "corrected", seed=spec.seed)
 
     print(f"20 x 20 bat tuning, delay {spec.delay_s:g} s, seed {spec.seed}, "
-          f"{logged.evaluations} evaluations each; one core")
-    rows = [("rig episodes, every frame logged to MCAP", t_logged,
-             f"{log_bytes / 1e6:.0f} MB in {len(files)} logs; "
-             f"best {logged.best_fitness:.5g} at ({logged.best_x[0]:.4f}, "
-             f"{logged.best_x[1]:.4f})")]
-    if t_unlogged is not None:
-        rows.append(("rig episodes, no logs (tune_on_rig)", t_unlogged, same))
+          f"{base.evaluations} episodes of 10 s each; best {base.fitness:.6g} at "
+          f"(zeta {base.zeta:.6f}, wn {base.wn:.6f})")
+    rows = [("baseline: serial, no pruning", base.wall_time_s, "")]
+    for name, res in results:
+        rows.append((name, res.wall_time_s,
+                     f"{base.wall_time_s / res.wall_time_s:5.2f}x faster; "
+                     f"{res.pruned} episodes pruned; same best and history: "
+                     f"{'yes' if _same(res, base) else 'NO'}"))
     rows.append(("paper's linear model + corrected Pade", pade.computation_s,
                  f"best {pade.fitness:.5g} at ({pade.zeta:.4f}, {pade.wn:.4f})"))
-    table(rows, baseline=pade.computation_s, unit="wall (s)")
+    table(rows, baseline=base.wall_time_s, unit="wall (s)")
     lo, hi = min(PAPER_TIMES_S), max(PAPER_TIMES_S)
     print(f"{'paper, Table II (its linear model, its machine)':44s} {lo:5.2f}-{hi:5.2f}")
-    verdict = "inside" if t_logged <= hi else "outside"
-    print(f"goal: the logged rig tuning within the paper's times: {t_logged:.1f} s, {verdict} "
-          f"{lo:.1f}-{hi:.1f} s (ratio to the paper's slowest: {t_logged / hi:.2f})")
+    default = results[1][1]
+    speed = base.wall_time_s / default.wall_time_s
+    print(f"default tuning: {default.wall_time_s:.1f} s, {speed:.2f}x the baseline's speed "
+          f"(paper {lo:.1f}-{hi:.1f} s; goal 4 s here)")
 
 
 if __name__ == "__main__":

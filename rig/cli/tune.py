@@ -30,8 +30,9 @@ def add_parsers(sub: Any) -> None:
                    help="episode length")
     p.add_argument("--theta1", type=float, default=3.0, metavar="DEG")
     p.add_argument("--theta2", type=float, default=3.0, metavar="DEG")
-    p.add_argument("--executor", default="inline",
-                   help="inline (default), process[:N], or dask://HOST:PORT")
+    p.add_argument("--executor", default="auto",
+                   help="auto (default: a process per CPU where there are several), inline, "
+                        "process[:N], or dask://HOST:PORT; the result is the same")
     p.add_argument("--out", type=Path,
                    help="results JSON (default: logs/tune-<time>.json); the best candidate's "
                         "episode log goes beside it as .mcap")

@@ -2,8 +2,10 @@
 
 Every choice is a ``concurrent.futures.Executor``, so the tuner's code is the same for all:
 
-- ``inline``: in the calling process, one after another (the default: on a one-core machine
-  nothing is faster, and the loaded FMU is reused across episodes);
+- ``auto`` (the default): ``process`` where the machine has more than one CPU, else
+  ``inline``; the results are the same either way;
+- ``inline``: in the calling process, one after another (on a one-core machine nothing is
+  faster, and the loaded FMU is reused across episodes);
 - ``process`` or ``process:N``: a local ``ProcessPoolExecutor`` with N workers (default: the
   CPU count); each worker loads the FMU once;
 - ``dask://HOST:PORT``: a Dask distributed scheduler, through ``Client.get_executor()``
@@ -35,14 +37,16 @@ class InlineExecutor(Executor):
         return future
 
 
-def make_executor(spec: str = "inline") -> tuple[Executor, Callable[[], None]]:
+def make_executor(spec: str = "auto") -> tuple[Executor, Callable[[], None]]:
     """The executor named by ``spec`` and a function that releases it."""
+    if spec == "auto":
+        spec = "process" if usable_cpus() > 1 else "inline"
     if spec == "inline":
         return InlineExecutor(), lambda: None
     if spec == "process" or spec.startswith("process:"):
         _, _, count = spec.partition(":")
         try:
-            workers = int(count) if count else (os.cpu_count() or 1)
+            workers = int(count) if count else usable_cpus()
         except ValueError as exc:
             raise ConfigError(f"process pool size must be an integer, got {count!r}") from exc
         if workers < 1:
@@ -51,7 +55,16 @@ def make_executor(spec: str = "inline") -> tuple[Executor, Callable[[], None]]:
         return pool, lambda: pool.shutdown(wait=True)
     if spec.startswith("dask://"):
         return _dask_executor(spec[len("dask://"):])
-    raise ConfigError(f"unknown executor {spec!r}: use inline, process[:N] or dask://HOST:PORT")
+    raise ConfigError(f"unknown executor {spec!r}: use auto, inline, process[:N] or "
+                      "dask://HOST:PORT")
+
+
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity where the OS tells, else the count)."""
+    try:
+        return len(os.sched_getaffinity(0)) or 1
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 def _dask_executor(address: str) -> tuple[Executor, Callable[[], None]]:

@@ -46,12 +46,13 @@ def dask_address() -> Iterator[str]:
         yield cluster.scheduler_address.removeprefix("tcp://")
 
 
-@pytest.mark.parametrize("kind", ["process:2", "dask"])
+@pytest.mark.parametrize("kind", ["auto", "process:2", "dask"])
 def test_every_executor_gives_the_same_tuning(kind: str, request: pytest.FixtureRequest
                                               ) -> None:
-    spec = replace(SMALL, population=4, generations=1)
+    spec = replace(SMALL, population=4, generations=2)
     template = VirtualEpisodeRunner(replace(TEMPLATE, duration_s=1.5))
-    reference = tune_on_rig(spec, template)
+    plain = tune_on_rig(spec, template, prune=False)  # serial, every episode to its end
+    reference = tune_on_rig(spec, template)  # serial, pruned
     # only the dask case needs (and starts) the local cluster
     address = f"dask://{request.getfixturevalue('dask_address')}" if kind == "dask" else kind
     executor, release = make_executor(address)
@@ -61,8 +62,10 @@ def test_every_executor_gives_the_same_tuning(kind: str, request: pytest.Fixture
         release()
     assert [(tuple(x), f) for x, f in other.bat.evaluated] == \
         [(tuple(x), f) for x, f in reference.bat.evaluated]
-    assert (other.zeta, other.wn, other.fitness) == (reference.zeta, reference.wn,
-                                                     reference.fitness)
+    assert other.bat.pruned == reference.bat.pruned
+    for result in (other, reference):
+        assert (result.zeta, result.wn, result.fitness, result.history) == \
+            (plain.zeta, plain.wn, plain.fitness, plain.history)
 
 
 def test_pruned_tuning_is_the_unpruned_tuning() -> None:
