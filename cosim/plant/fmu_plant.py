@@ -195,10 +195,23 @@ class Plant:
         Then read the state. Shorter steps let a master stop exactly at an event between
         grid points; the FMU splits any step into RK4 sub-steps no longer than its sub-step.
         """
+        self._force[0] = force_n
+        h = self._handle
+        t_s = self._time_ns * 1e-9
         if dt_ns is None:
             dt_ns = self.step_ns
-        self._send_force(force_n)
-        self.step_held(force_n, dt_ns)
+        elif dt_ns <= 0:
+            raise ConfigError(f"a plant step must be positive, got {dt_ns} ns")
+        dt_s = dt_ns * 1e-9
+        if self.fmi_version == 2:
+            self._set_real(h, self._vr_force, 1, self._force)
+            status = self._do_step(h, t_s, dt_s, 1)
+        else:
+            self._set_real(h, self._vr_force, 1, self._force, 1)
+            status = self._do_step(h, t_s, dt_s, True, *self._step3_out)
+        if status > 1:
+            raise PlantError(f"doStep failed at t={t_s:.6f} s: {'; '.join(self._messages)}")
+        self._time_ns += dt_ns
         self._read_state()
 
     def step_held(self, force_n: float, dt_ns: int) -> None:
