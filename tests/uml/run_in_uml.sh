@@ -93,9 +93,12 @@ trap 'exit 143' TERM
 # watchdog (and cleanup) can kill all of them at once.
 # The guest runs the rig in real time on one CPU: a host busy with other work starved it into
 # 100+ ms stalls (the pendulum fell), so it gets the CPU first. Only root may raise priority.
+# DIP_RIG_UML_PRIORITY: nice (the default, nice -15), rt (SCHED_RR 10: measured far worse,
+# loop delays of 0.5-1 s: the guest's ptrace round trips starve under a real-time policy),
+# none.
 priority=()
 if ((EUID == 0)); then
-    case ${DIP_RIG_UML_PRIORITY:-rt} in
+    case ${DIP_RIG_UML_PRIORITY:-nice} in
         rt) priority=(chrt --rr 10) ;;
         nice) priority=(nice -n -15) ;;
         none) ;;
