@@ -197,9 +197,10 @@ def _vcan(args: argparse.Namespace) -> int:
 
 
 def simulate_realtime(args: argparse.Namespace, cfg: Any, log_path: Path | None) -> int:
-    """``dip-rig simulate --realtime``: both sides as processes (one, on python-can virtual)."""
+    """``dip-rig simulate --realtime``: both sides as processes, or in this one
+    (``--one-process``, and always on python-can's virtual bus)."""
     bus = bus_options(args)
-    if bus.interface == "virtual":
+    if bus.interface == "virtual" or args.one_process:
         from cosim.realtime.episode import run_realtime_episode
 
         result, runner = run_realtime_episode(cfg, bus, log_path=log_path)

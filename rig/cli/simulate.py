@@ -37,6 +37,11 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--realtime", action="store_true",
                    help="run in real time on a CAN bus (the bus options below): the drive and "
                         "control sides as two processes, or one on python-can's virtual bus")
+    p.add_argument("--one-process", action="store_true",
+                   help="with --realtime: both sides in this process, on one bus; every frame "
+                        "still crosses the bus (netem delays it on a vcan), and a machine with "
+                        "one slow CPU (User-Mode Linux) keeps up better; the only way on "
+                        "python-can's virtual bus")
     p.add_argument("--wait", type=float, default=60.0, metavar="SECONDS",
                    help="with --realtime: how long a side may take to start")
     from rig.bus.config import add_bus_arguments

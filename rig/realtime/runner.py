@@ -51,10 +51,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from rig.bus.delay_stage import DelayStage
+from rig.bus.frame_io import Received, frame_io
 from rig.bus.frames import Frame
 from rig.bus.node import EXTENDED, Node
 from rig.bus.wire_timing import transmission_table
-from rig.errors import BusError, ConfigError
+from rig.errors import ConfigError
 from rig.logs.events import EventLog
 from rig.logs.writer import RunLogWriter
 from rig.realtime.clock import RunClock
@@ -149,21 +150,20 @@ class RealTimeRunner:
 
     def __init__(self, bus: can.BusABC, nodes: Sequence[Node], *, rig: RigConfig,
                  clock: RunClock, log: RunLogWriter | None = None,
-                 delay_stage: DelayStage[can.Message] | None = None, tick: Tick | None = None,
+                 delay_stage: DelayStage[Frame] | None = None, tick: Tick | None = None,
                  remote: str | None = None, startup_timeout_ns: int = 30 * NS,
                  silence_timeout_ns: int = NS // 2, period_tag: str | None = None) -> None:
-        import can
-
-        self._can_error = can.CanError
         names = [node.name for node in nodes]
         if len(set(names)) != len(names):
             raise ConfigError(f"node names must be unique on one runner, got {names}")
         self.bus, self.rig, self.clock, self.log = bus, rig, clock, log
+        self._io = frame_io(bus)
         self.events = EventLog(log) if log is not None else None
         self._stage, self._tick, self.remote = delay_stage, tick, remote
         self._startup_ns, self._silence_ns = startup_timeout_ns, silence_timeout_ns
         self.pacing = Pacing(period_tag, rig.control_period_ns)
         self.event_ns = 0  # run time of the event being handled
+        self.clock_ns = 0  # the run clock as last read, ns
         self._nodes = list(nodes)
         subscribers: dict[int, list[Node]] = {}
         for node in self._nodes:
@@ -192,11 +192,11 @@ class RealTimeRunner:
             self._interrupted = interrupted
 
     def send(self, frame: Frame, sender: str) -> None:
-        tx = self.clock.now_ns()
-        try:
-            self.bus.send(frame.to_message())
-        except self._can_error as exc:
-            raise BusError(f"sending frame 0x{frame.can_id:X} failed: {exc}") from exc
+        # when the runner last read the clock: the wake-up (or the end of the timers) whose
+        # handling sends it; the true send is later by that handling's time, well under a ms
+        # (a clock read per frame is a system call, 50 us in User-Mode Linux)
+        tx = self.clock_ns
+        self._io.send(frame)
         self.sent += 1
         queue = self._pending.get(frame.can_id)
         if queue is None:
@@ -213,12 +213,12 @@ class RealTimeRunner:
     # --- the loop -----------------------------------------------------------------------
     def run(self, end_ns: int | None = None) -> RunnerResult:
         """Run until ``end_ns`` (run-clock ns) or another stop; the result."""
-        clock, bus, stage, tick, timers = self.clock, self.bus, self._stage, self._tick, \
+        clock, io, stage, tick, timers = self.clock, self._io, self._stage, self._tick, \
             self._timers
         # What exists now lives through the run: keep it out of the collector's way (a full
         # collection over the imported world stalls the loop by milliseconds).
         gc.freeze()
-        now = self._started = self.event_ns = clock.now_ns()
+        now = self._started = self.event_ns = self.clock_ns = clock.now_ns()
         for node in self._nodes:
             node.start(now)
         next_housekeeping = now + HOUSEKEEPING_NS
@@ -253,7 +253,7 @@ class RealTimeRunner:
                 if self._stop is not None:
                     break
                 if worked:
-                    now = clock.now_ns()
+                    now = self.clock_ns = clock.now_ns()
                 wake = self._wake(now, end_ns)
                 # (with room before the next event; a second overdue, anyway: a short control
                 # period may never leave the room)
@@ -261,20 +261,23 @@ class RealTimeRunner:
                                                  or now >= next_housekeeping + HOUSEKEEPING_NS):
                     self._housekeeping()
                     next_housekeeping = now + HOUSEKEEPING_NS
-                    now = clock.now_ns()
-                msg = bus.recv(max(wake - now, 0) * 1e-9)
-                after = clock.now_ns()
+                    now = self.clock_ns = clock.now_ns()
+                # one wait per wake-up, then every frame that is there: a frame's own time is
+                # its kernel receive time, so the clock is read once for all of them
+                ready = io.wait(max(wake - now, 0) * 1e-9)
+                after = self.clock_ns = clock.now_ns()
                 idle += after - now
-                woke_idle = msg is None
-                if msg is not None:
-                    self._on_message(msg, after, deliver=True)
-                    now = clock.now_ns()
+                woke_idle = not ready
+                if ready:
+                    for received in io.take():
+                        self._on_received(received, after, deliver=True)
+                    now = self.clock_ns = clock.now_ns()
                 else:
                     now = after
             failed = False
         finally:
             try:
-                end = clock.now_ns()
+                end = self.clock_ns = clock.now_ns()
                 for node in self._nodes:
                     node.stop(end)
                 if not failed:
@@ -328,26 +331,24 @@ class RealTimeRunner:
                               f"{(now - self._last_remote) * 1e-9:.2f} s (it stopped or died)")
 
     # --- frames ---------------------------------------------------------------------------
-    def _on_message(self, msg: can.Message, now: int, *, deliver: bool) -> None:
-        if msg.is_error_frame:
+    def _on_received(self, received: Received, now: int, *, deliver: bool) -> None:
+        frame, timestamp_s, error = received
+        if error:
             self.error_frames += 1
             return
-        rx = self.clock.from_timestamp(msg.timestamp)
+        rx = self.clock.from_timestamp(timestamp_s)
         if self._stage is not None:  # every frame, to be handled in time order with the held
-            self._stage.hold(msg.arbitration_id, rx, msg, always=True)
+            self._stage.hold(frame.can_id, rx, frame, always=True)
             return
-        self._arrive(msg, rx, now, deliver=deliver)
+        self._arrive(frame, rx, now, deliver=deliver)
 
     def _drain(self, now: int) -> None:
         """Take in every frame the bus holds already (some may be older than those due)."""
-        msg = self.bus.recv(0)
-        while msg is not None:
-            self._on_message(msg, now, deliver=True)
-            msg = self.bus.recv(0)
+        for received in self._io.take():
+            self._on_received(received, now, deliver=True)
 
-    def _arrive(self, msg: can.Message, rx: int, now: int, *, deliver: bool) -> None:
+    def _arrive(self, frame: Frame, rx: int, now: int, *, deliver: bool) -> None:
         """A frame the bus delivered at ``rx`` (run ns), handled at ``now``."""
-        frame = Frame.from_message(msg)
         self.frames += 1
         self.bus_busy_ns += self._wire[len(frame.data), frame.is_extended]
         self.pacing.handled(now - rx)
@@ -399,10 +400,11 @@ class RealTimeRunner:
             wake = deadline
             if self._stage is not None and self._stage.next_release_ns is not None:
                 wake = min(wake, self._stage.next_release_ns)
-            msg = self.bus.recv(max(wake - now, 0) * 1e-9)
+            ready = self._io.wait(max(wake - now, 0) * 1e-9)
             now = self.clock.now_ns()
-            if msg is not None:
-                self._on_message(msg, now, deliver=False)
+            if ready:
+                for received in self._io.take():
+                    self._on_received(received, now, deliver=False)
 
 
 def open_log(path: Path | None, **options: Any) -> AbstractContextManager[RunLogWriter | None]:
