@@ -109,6 +109,7 @@ class Plant:
         self._bind_fast_path()
         self._time_ns = 0
         self._started = False
+        self.params = PlantParams()  # those of the episode begun last (start())
 
     # --- FMU log messages, kept for error reports ------------------------------------------
     def _log3(self, env: object, status: int, category: bytes, msg: bytes) -> None:
@@ -161,6 +162,7 @@ class Plant:
         if len(x0) != 6:
             raise ConfigError(f"start state needs 6 values, got {len(x0)}")
         params = params or PlantParams()
+        self.params = params
         self._limit_guard = track_end_m(params.track_limit)
         fmu = self._fmu
         if self._started:

@@ -4,7 +4,8 @@ The FMU steps on its communication grid (whole steps from its start). When a nod
 grid points (a SYNC samples the sensors, a command changes the force), the plant is first
 stepped to exactly that instant by a part step, then goes on to the next grid point. States are
 logged, and the observer called, on the grid only, so virtual and real time give the same
-``/plant/state`` grid and can be compared point by point.
+``/plant/state`` grid and can be compared point by point. With a log, the Foxglove view of the
+pendulum (rig.logs.foxglove: ``/plant/tf``, ``/plant/angles``) follows the same grid at 100 Hz.
 
 The virtual-time master (cosim.virtual.master)
 calls :meth:`PlantStepper.advance` with virtual time; the
@@ -20,6 +21,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from cosim.plant.fmu_plant import Plant
+from rig.logs.foxglove import PlantView
 from rig.logs.writer import RunLogWriter
 
 # Called at every plant grid step with (t_ns, state); a returned string stops the run.
@@ -49,6 +51,12 @@ class PlantStepper:
         self._log = log
         self._observer = observer
         self._offset = log_offset_ns
+        self._view: PlantView | None = None
+        self._show_at = 0  # log time of the next state the view shows
+        if log is not None:
+            t0 = self.plant_ns + log_offset_ns
+            self._view = PlantView(log, plant.params, origin_ns=t0)
+            self._show_at = self._view.show(t0, plant.state())
 
     def advance_to_grid(self, t_ns: int) -> None:
         """Step the FMU by whole grid steps up to ``t_ns`` (not beyond)."""
@@ -66,7 +74,10 @@ class PlantStepper:
             if watched:
                 s = plant.step_state(force, next_grid - plant_ns)
                 if log is not None:
-                    log.plant_state(next_grid + self._offset, s, force, plant.at_limit())
+                    t_log = next_grid + self._offset
+                    log.plant_state(t_log, s, force, plant.at_limit())
+                    if t_log >= self._show_at:
+                        self._show_at = self._view.show(t_log, s)  # type: ignore[union-attr]
                 if observer is not None and self.stop_reason is None:
                     self.stop_reason = observer(next_grid, s)
                     if self.stop_reason is not None:

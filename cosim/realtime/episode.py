@@ -13,7 +13,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from cosim.plant.fmu_plant import Plant
-from cosim.realtime.plant_side import PlantSide, plant_result
+from cosim.realtime.plant_side import PlantSide, log_fall, plant_result
 from cosim.virtual.episode import EpisodeConfig, EpisodeResult, config_record, provenance
 from rig.bus.config import BusOptions, open_bus
 from rig.bus.delay_stage import DelayStage
@@ -53,6 +53,7 @@ def run_realtime_episode(cfg: EpisodeConfig, bus: BusOptions, *, log_path: Path 
             with stop_on_signals(runner):
                 outcome = runner.run(clock.now_ns() + margin)
             result = plant_result(side.access, outcome, side.drive.summary())
+            log_fall(runner, side.access, result)
             result.controller = controller.summary()
             if log is not None:
                 result.log_path = str(log_path)

@@ -203,6 +203,15 @@ def plant_result(access: RealTimePlant, runner: RunnerResult,
     return episode_result(access.run, stats, access.watch, wall_ns * 1e-9, {}, drive)
 
 
+def log_fall(runner: RealTimeRunner, access: RealTimePlant, result: EpisodeResult) -> None:
+    """Put a fall on the log's ``/events`` (and so ``/log``) at its run-clock time."""
+    stepper, events = access.stepper, runner.events
+    if (result.fell and events is not None and stepper is not None
+            and stepper.stop_ns is not None and access.origin_ns is not None):
+        events.event(access.origin_ns + stepper.stop_ns, "plant", "fall",
+                     {"reason": stepper.stop_reason})
+
+
 def run_drive(run: PlantRunConfig, bus: BusOptions, *, log_path: Path | None = None,
               epoch_ns: int | None = None, clock_offset_ns: int | None = None,
               ready_file: Path | None = None, startup_timeout_s: float = 30.0) -> SideOutcome:
@@ -233,6 +242,7 @@ def run_drive(run: PlantRunConfig, bus: BusOptions, *, log_path: Path | None = N
             with stop_on_signals(runner):
                 outcome = runner.run()
             result = plant_result(side.access, outcome, side.drive.summary())
+            log_fall(runner, side.access, result)
             summary = {"side": "drive", "result": result.as_dict(), "runner": outcome.as_dict(),
                        "plant_origin_ns": side.access.origin_ns}
             if log is not None:

@@ -223,6 +223,8 @@ def run_episode(cfg: EpisodeConfig, *, plant: Plant | None = None, log_path: Pat
             stats = master.run(seconds_to_ns(cfg.duration_s, "duration"))
             wall = time.perf_counter() - started
             result = episode_result(cfg, stats, watch, wall, controller.summary(), drive.summary())
+            if result.fell and master.events is not None and stats.stop_ns is not None:
+                master.events.event(stats.stop_ns, "plant", "fall", {"reason": stats.stop_reason})
             result.safety = safety_report({n.name: n.summary() for n in devices}, drive.applied,
                                           controller.sent,
                                           faults.summary() if faults is not None else None)

@@ -5,7 +5,8 @@ supervisor stopped the drive and how late, which fault the manipulator injected.
 message per event, ``log_time`` = ``publish_time`` = the event's time (integer ns of the
 run's clock), with at least ``source`` (the node or layer) and ``kind``; the other fields
 depend on the kind. The channel is made on the first event, so a run without any has the same
-log layout as before.
+log layout as before. Each event also gets a ``foxglove.Log`` line on ``/log``
+(rig.logs.foxglove), with a level and a readable message, for Foxglove's Log panel.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import json
 from collections.abc import Mapping
 from typing import Final
 
+from rig.logs.foxglove import LogTopic
 from rig.logs.writer import KIND_KEY, McapFileWriter
 
 TOPIC_EVENTS: Final = "/events"
@@ -31,11 +33,12 @@ _SCHEMA: Final = {
 
 
 class EventLog:
-    """Writes events onto ``writer``'s ``/events`` channel."""
+    """Writes events onto ``writer``'s ``/events`` channel, and each as a line on ``/log``."""
 
     def __init__(self, writer: McapFileWriter) -> None:
         self._writer = writer
         self._channel: int | None = None
+        self._log = LogTopic(writer)
         self.count = 0
 
     def event(self, t_ns: int, source: str, kind: str, fields: Mapping[str, object]) -> None:
@@ -48,4 +51,5 @@ class EventLog:
         body = {"t_ns": t_ns, "source": source, "kind": kind, **fields}
         self._writer.add_message(self._channel, t_ns, t_ns,
                                  json.dumps(body, separators=(",", ":"), default=str).encode())
+        self._log.write(t_ns, source, kind, fields)
         self.count += 1
