@@ -32,7 +32,7 @@ case "${1:-}" in
         ;;
     test)
         shift
-        tools/apt-ensure cmake
+        tools/apt-ensure cmake can-utils  # can-utils: log2asc for tests/rig/logs/test_can_utils.py
         tests/uml/install_deps.sh
         setup
         exec .venv/bin/python -m pytest "$@"
