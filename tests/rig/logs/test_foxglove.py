@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import time
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import replace
@@ -19,10 +21,12 @@ from mcap.reader import make_reader
 from rig_run import CONTROLLER
 
 from cosim.plant.fmu_plant import Plant
+from cosim.realtime.episode import run_realtime_episode
 from cosim.virtual.episode import EpisodeConfig, EpisodeResult, run_episode
+from rig.bus.config import BusOptions
 from rig.logs import foxglove as fx
 from rig.logs.foxglove_schemas import SCHEMAS
-from rig.logs.reader import read_topic
+from rig.logs.reader import read_metadata, read_topic
 from rig.plant_params import PlantParams
 from rig.rig_config import RigConfig
 
@@ -137,15 +141,13 @@ def world_origins(transforms: list[dict[str, Any]]) -> dict[str, Vec]:
     return {name: p for name, (p, _) in pose.items()}
 
 
-def test_the_transforms_put_the_link_tips_where_the_state_says(
-        rig_run_log: tuple[EpisodeResult, Path]) -> None:
-    result, path = rig_run_log
+def check_tips(path: Path, origin_ns: int, end_ns: int) -> int:
+    """Check ``/plant/tf`` of the log at ``path`` against its ``/plant/state``; returns how
+    many transforms were checked against a logged state."""
     states = {t: m for t, m in read_topic(path, "/plant/state")}
     tfs = messages(path, fx.TOPIC_TF)
     # 100 Hz: the start state, then every 10th state of the 1 ms grid
-    assert [t for *_, t, _ in tfs] == list(range(0, round(result.sim_time_s * 1e9) + 1,
-                                                 fx.VIEW_PERIOD_NS))
-    assert states[tfs[-1][2]]  # the last one is a logged state
+    assert [t for *_, t, _ in tfs] == list(range(origin_ns, end_ns + 1, fx.VIEW_PERIOD_NS))
     l1, l2 = PARAMS.L1, PARAMS.L2
     checked = 0
     for *_, t, msg in tfs:
@@ -153,7 +155,7 @@ def test_the_transforms_put_the_link_tips_where_the_state_says(
                    for tf in msg["transforms"])
         assert [(tf["parent_frame_id"], tf["child_frame_id"]) for tf in msg["transforms"]] == \
             list(zip(fx.FRAMES, fx.FRAMES[1:], strict=False))
-        if t not in states:  # t = 0: the start state, logged by no /plant/state message
+        if t == origin_ns:  # the start state, logged by no /plant/state message
             continue
         s = states[t]
         x, th1, th2 = s["x"], s["theta1"], s["theta2"]
@@ -168,6 +170,13 @@ def test_the_transforms_put_the_link_tips_where_the_state_says(
             assert at[frame] == pytest.approx(want, abs=1e-9), (t, frame)
         checked += 1
     assert checked == len(tfs) - 1
+    return checked
+
+
+def test_the_transforms_put_the_link_tips_where_the_state_says(
+        rig_run_log: tuple[EpisodeResult, Path]) -> None:
+    result, path = rig_run_log
+    assert check_tips(path, 0, round(result.sim_time_s * 1e9)) == 200
 
 
 def test_the_angles_topic_is_the_state_in_degrees(rig_run_log: tuple[EpisodeResult, Path]
@@ -207,28 +216,52 @@ def test_a_positive_angle_tips_the_links_towards_plus_x(plant: Plant) -> None:
 
 # -- events as log lines ------------------------------------------------------------------------
 
-def test_every_event_has_its_log_line(faulty_log: tuple[EpisodeResult, Path]) -> None:
-    result, path = faulty_log
-    assert result.fell
+def check_log_lines(path: Path) -> set[str]:
+    """Each ``/events`` record has its ``foxglove.Log`` line, the same time and source, and
+    nothing else is on ``/log``; returns the kinds of event seen."""
     events = [(t, m) for t, m in read_topic(path, "/events")]
     logs = messages(path, fx.TOPIC_LOG)
     assert len(logs) == len(events)
-    expected, kinds = Counter(), set()
+    expected: Counter[tuple[Any, ...]] = Counter()
+    kinds = set()
     for t, event in events:
         assert t == event["t_ns"]
         level, text = fx.describe(event["source"], event["kind"],
                                   {k: v for k, v in event.items() if k not in ("source", "kind")})
-        expected[(t, (t // 10**9, t % 10**9), event["source"], level,
-                  text)] += 1
+        expected[(t, (t // 10**9, t % 10**9), event["source"], level, text)] += 1
         kinds.add(event["kind"] if event["source"] != "faults" else "fault injected")
     got = Counter((t, (line["timestamp"]["sec"], line["timestamp"]["nsec"]), line["name"],
                    line["level"], line["message"]) for *_, t, line in logs)
     assert got == expected
+    return kinds
+
+
+def test_every_event_has_its_log_line(faulty_log: tuple[EpisodeResult, Path]) -> None:
+    result, path = faulty_log
+    assert result.fell
+    kinds = check_log_lines(path)
     assert {"fall", "emcy", "safe stop", "lost", "rejected", "fault injected"} <= kinds
+    logs = messages(path, fx.TOPIC_LOG)
     fall = [line for *_, line in logs if line["name"] == "plant"]
     assert len(fall) == 1 and fall[0]["level"] == fx.ERROR and "fell" in fall[0]["message"]
     assert fall[0]["timestamp"]["sec"] * 10**9 + fall[0]["timestamp"]["nsec"] == round(
         result.fall_time_s * 1e9)
+
+
+@pytest.mark.realtime
+def test_a_real_time_log_has_the_same_foxglove_topics(tmp_path: Path) -> None:
+    """One-process real time on python-can's virtual bus: the view starts at the plant's
+    start on the run clock; with no feedback the pendulum falls, and the fall is a log line."""
+    path = tmp_path / "rt.mcap"
+    cfg = EpisodeConfig(controller=replace(CONTROLLER, gains=(0.0,) * 6), duration_s=3.0)
+    bus = BusOptions(interface="virtual", channel=f"fox-{os.getpid()}-{time.monotonic_ns()}")
+    result, _ = run_realtime_episode(cfg, bus, log_path=path)
+    assert result.fell
+    origin = int(read_metadata(path)["plant_start"]["origin_ns"])
+    end = max(t for t, _ in read_topic(path, "/plant/state"))
+    assert check_tips(path, origin, end - (end - origin) % fx.VIEW_PERIOD_NS) > 30
+    assert messages(path, fx.TOPIC_SCENE)[0][2] == origin
+    assert "fall" in check_log_lines(path)
 
 
 @pytest.mark.parametrize(("source", "kind", "fields", "level", "text"), [
