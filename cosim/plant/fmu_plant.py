@@ -144,6 +144,16 @@ class Plant:
         for fn in (self._set_real, self._get_real, self._do_step, self._get_bool):
             fn.restype = ctypes.c_int
         self._handle = self._fmu.component
+        # This project's FMU also exports dipStepState (fmu/src/instance.h): setFloat64(F),
+        # doStep and getFloat64(states) in one foreign call; another FMU goes the FMI way.
+        try:
+            fast = dll["dipStepState"]
+        except AttributeError:
+            fast = None
+        else:
+            fast.argtypes = [vp, ctypes.c_double, ctypes.c_double, ctypes.c_double, dp]
+            fast.restype = ctypes.c_int
+        self._step_fast = fast
         self._vr_force = (ctypes.c_uint * 1)(BY_NAME["F"].vr)
         self._force = (ctypes.c_double * 1)()
         self._vr_state = (ctypes.c_uint * 6)(*[BY_NAME[n].vr for n in OUTPUT_NAMES])
@@ -221,6 +231,9 @@ class Plant:
         those of ``step``; after touching ``fmu`` directly (FMU state), use ``step``."""
         if dt_ns <= 0:
             raise ConfigError(f"a plant step must be positive, got {dt_ns} ns")
+        if self._step_fast is not None:
+            self._step_both(force_n, dt_ns)
+            return
         if force_n != self._force[0] or force_n == 0.0:  # 0.0: -0.0 is sent as given
             self._send_force(force_n)
         t_s = self._time_ns * 1e-9
@@ -237,6 +250,17 @@ class Plant:
                                                               float, float]:
         """``step_held(force_n, dt_ns)`` (``dt_ns`` > 0), then the state: the stepper's hot
         path, with ``step_held``'s caveat."""
+        fast = self._step_fast
+        if fast is not None:  # _step_both, inlined
+            t_s = self._time_ns * 1e-9
+            s = self._state
+            if fast(self._handle, t_s, dt_ns * 1e-9, force_n, s) > 1:
+                self._force[0] = math.nan
+                self._stale = True
+                raise PlantError(f"doStep failed at t={t_s:.6f} s: {'; '.join(self._messages)}")
+            self._force[0] = force_n
+            self._time_ns += dt_ns
+            return (s[0], s[1], s[2], s[3], s[4], s[5])
         if force_n != self._force[0] or force_n == 0.0:
             self._send_force(force_n)
         h, t_s = self._handle, self._time_ns * 1e-9
@@ -252,6 +276,19 @@ class Plant:
         self._stale = False
         s = self._state
         return (s[0], s[1], s[2], s[3], s[4], s[5])
+
+    def _step_both(self, force_n: float, dt_ns: int) -> None:
+        """Set the force, step ``dt_ns`` and read the state in one call (dipStepState): the
+        FMU sees the same setFloat64 / doStep / getFloat64 as on the FMI path."""
+        t_s = self._time_ns * 1e-9
+        status = self._step_fast(self._handle, t_s, dt_ns * 1e-9, force_n, self._state)
+        if status > 1:
+            self._force[0] = math.nan  # unknown: the FMI path sends the next one whatever
+            self._stale = True
+            raise PlantError(f"doStep failed at t={t_s:.6f} s: {'; '.join(self._messages)}")
+        self._force[0] = force_n
+        self._time_ns += dt_ns
+        self._stale = False
 
     def _send_force(self, force_n: float) -> None:
         self._force[0] = force_n

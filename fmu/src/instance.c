@@ -189,6 +189,20 @@ Status instance_do_step(Instance *inst, double current_time, double step) {
     return ST_OK;
 }
 
+/* Not FMI: the rig's hot path (cosim.plant.fmu_plant) in one call instead of three, for an
+ * instance of either glue (each embeds the Instance first). Exactly setFloat64(F) -> doStep(t, h)
+ * -> getFloat64(the six states): the same checks, the same arithmetic, the same messages. */
+DIP_EXPORT int dipStepState(void *instance, double current_time, double step, double force,
+                            double state[STATE_SIZE]) {
+    Instance *inst = (Instance *)instance;
+    const unsigned vr_f = VR_F;
+    const Status set = instance_set_real(inst, &vr_f, 1, &force);
+    if (set != ST_OK) return (int)set;
+    const Status status = instance_do_step(inst, current_time, step);
+    for (int i = 0; i < STATE_SIZE; i++) state[i] = inst->real[state_outputs[i]];
+    return (int)status;
+}
+
 static Status bad_vr(Instance *inst, unsigned vr, const char *what) {
     instance_error(inst, "%s: value reference %u is not accessible this way", what, vr);
     return ST_ERROR;

@@ -50,6 +50,15 @@ Status instance_get_real(Instance *inst, const unsigned vr[], size_t n, double v
 Status instance_set_real(Instance *inst, const unsigned vr[], size_t n, const double values[]);
 Status instance_get_bool(Instance *inst, const unsigned vr[], size_t n, int values[]);
 Status instance_unsupported(Instance *inst, const char *function);
+#ifdef __GNUC__
+#define DIP_EXPORT __attribute__((visibility("default")))
+#else
+#define DIP_EXPORT
+#endif
+/* Outside FMI, for the rig's own importer: set F, doStep, read the six states into state[]
+ * (as getFloat64 of the state outputs would), in one call; returns the worst Status. */
+DIP_EXPORT int dipStepState(void *instance, double current_time, double step, double force,
+                            double state[STATE_SIZE]);
 
 /* Snapshot of everything that evolves: a plain copy of the instance minus the identity. */
 typedef struct { double real[VR_COUNT]; Params p; PlantState s; Mode mode; } Snapshot;
