@@ -39,6 +39,10 @@ Key = tuple[int, int]
 LiveRead = Callable[[], int]
 WriteHook = Callable[[int], None]  # the decoded value; raise SdoAbortedError to refuse
 
+#: ``_new_frame(Frame, (can_id, data, False, False))`` is ``Frame(can_id, data)`` without the
+#: named tuple's Python-level ``__new__`` (the hot path's one frame per TPDO).
+_new_frame = tuple.__new__
+
 SDO_RX_BASE = 0x600
 SDO_TX_BASE = 0x580
 PDO_INVALID = 1 << 31
@@ -401,7 +405,11 @@ class CanOpenSlave(Node):
         send, syncs = self.port.send, self._syncs
         for cob_id, every, pack, reads in self._tpdo_plan:
             if every == 1 or syncs % every == 0:
-                send(Frame(cob_id, pack(*[read() for read in reads])))
+                if len(reads) == 2:  # the rig's mappings: two objects each
+                    data = pack(reads[0](), reads[1]())
+                else:
+                    data = pack(*[read() for read in reads])
+                send(_new_frame(Frame, (cob_id, data, False, False)))
 
     def rpdo_synchronous(self, cob_id: int) -> bool:
         """Whether the RPDO on ``cob_id`` applies at the next SYNC (types 0..240)."""

@@ -68,7 +68,9 @@ class VirtualCanBus:
         self._busy_until = end
         self.busy_ns += end - now_ns
         self.frames += 1
-        latency = self.latency_of(frame.can_id)
+        latency = self._latency.get(frame.can_id)  # latency_of, inlined
+        if latency is None:
+            latency = self.latency_of(frame.can_id)
         if self._jitter:
             latency += self._rng.randint(0, self._jitter)
         self._schedule(end + latency, 0, self.deliver, frame, sender, tx_ns, end + latency)

@@ -135,7 +135,7 @@ class VirtualTimeMaster:
         for node in self._nodes:
             node.start(self.now)
         queue, stats, stepper, bus = self._queue, self.stats, self._stepper, self.bus
-        pop = heapq.heappop
+        pop, step, advance = heapq.heappop, self._step, stepper.advance
         while stepper.stop_reason is None:
             t = queue[0][0] if queue else end_ns + 1
             a = bus.arbitrate_at
@@ -148,7 +148,7 @@ class VirtualTimeMaster:
             if t > end_ns:
                 break
             if t >= stepper.next_grid:
-                stepper.advance_to_grid(t)
+                advance(t - t % step)  # stepper.advance_to_grid(t), inlined
                 if stepper.stop_reason is not None:
                     break
             _, _, _, fn, args = pop(queue)

@@ -653,7 +653,13 @@ class RunLogWriter(McapFileWriter):
                 f"cannot log frame {frame!r} tx_ns={tx_ns!r} rx_ns={rx_ns!r} sender={sender!r}: "
                 "needs 0-8 data bytes and integer ns >= 0") from exc
         self._seq_frames = seq
-        self._buffer(self._idx_frames, rx_ns, rec)
+        idx = self._idx_frames  # _buffer, inlined (a call less per frame)
+        idx.append(rx_ns)
+        idx.append(self._buf_len)
+        self._buf.append(rec)
+        self._buf_len += len(rec)
+        if self._buf_len >= self._chunk_size:
+            self._close_chunk()
 
     def timed_frame(self, timed: TimedFrame) -> None:
         """Log a :class:`TimedFrame` (same as ``frame(*timed)``)."""
@@ -685,7 +691,13 @@ class RunLogWriter(McapFileWriter):
                 f"cannot log plant state t_ns={t_ns!r} state={state6!r} force_n={force_n!r}: "
                 "needs 6 numbers, a number and integer ns >= 0") from exc
         self._seq_state = seq
-        self._buffer(self._idx_state, t_ns, rec)
+        idx = self._idx_state  # _buffer, inlined (a call less per state)
+        idx.append(t_ns)
+        idx.append(self._buf_len)
+        self._buf.append(rec)
+        self._buf_len += len(rec)
+        if self._buf_len >= self._chunk_size:
+            self._close_chunk()
 
     def signals(self, topic: str, t_ns: int, values: Mapping[str, float]) -> None:
         """Log decoded signals at ``t_ns`` (ns) on ``topic``.
