@@ -42,6 +42,11 @@ class Frame(NamedTuple):
         return cls(msg.arbitration_id, bytes(msg.data), msg.is_extended_id, msg.is_remote_frame)
 
 
+#: The ``sender`` of a frame this process did not send (the other side's, a real drive's, a
+#: stranger's): its queueing time is not known, so it is logged with ``tx_ns == rx_ns``.
+FOREIGN = ""
+
+
 class TimedFrame(NamedTuple):
     """A frame with the times the bus saw it, in integer nanoseconds of the run's clock.
 

@@ -11,7 +11,7 @@ import statistics
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 
-from rig.bus.frames import TimedFrame
+from rig.bus.frames import FOREIGN, TimedFrame
 from rig.canopen.protocol import CobId
 from rig.numeric import nearest_rank
 from rig.rig_config import FEEDBACK_IDS
@@ -64,8 +64,9 @@ def measure_loop_delays(frames: Iterable[TimedFrame]) -> LoopDelays:
             syncs.append(tf.rx_ns)
         elif cid == _RPDO1:
             commands.append(tf.rx_ns)
-            command_lat.append(tf.rx_ns - tf.tx_ns)
-        elif cid in _FEEDBACK:
+            if tf.sender != FOREIGN:  # a foreign frame's tx time is not known
+                command_lat.append(tf.rx_ns - tf.tx_ns)
+        elif cid in _FEEDBACK and tf.sender != FOREIGN:
             feedback_lat.append(tf.rx_ns - tf.tx_ns)
     loop = [rx - s for s, rx in zip(syncs, commands, strict=False)]
     return LoopDelays(LatencyStats.of(loop), LatencyStats.of(command_lat),

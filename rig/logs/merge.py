@@ -1,8 +1,9 @@
 """Join the logs of a real-time run's sides into one log, as if one process had seen it all.
 
-Each side logs the frames its own nodes sent, with their tx time and the bus's rx time (see
-rig.realtime.runner), its plant states or signals, and its metadata. So the union of the sides'
-frames is every frame once, and the join is a merge by time: no frame is matched or guessed.
+Each side logs every frame it saw: those its own nodes sent with their tx time and the bus's
+rx time, the others as foreign (see rig.realtime.runner), its plant states or signals, and its
+metadata. The join keeps each frame once, its sender's copy where a side sent it (the copies
+share the kernel's rx time), and merges by time.
 Times are shifted onto the earliest side's clock epoch (0 when one launcher gave both sides
 the same epoch). A side cut short by a SIGKILL contributes what its log kept.
 
@@ -18,6 +19,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from rig.bus.frames import FOREIGN
 from rig.errors import ConfigError, LogFormatError
 from rig.logs.reader import channels, read_frames, read_metadata, read_topics
 from rig.logs.writer import STATE_FIELDS, TOPIC_STATE, RunLogWriter
@@ -50,6 +52,7 @@ def merge_logs(paths: Sequence[PathLike], out: PathLike,
         n = _collect(path, shift, events)
         side = meta.get("config", {}).get("side", os.fspath(path))
         sides.append(SideLog(os.fspath(path), side, meta, shift, n, "summary" in meta))
+    events = _one_copy_of_each_frame(events)
     events.sort(key=lambda e: (e[0], e[1], e[2]))
     records = _merged_metadata(sides, base)  # sides that disagree fail before out is touched
     channel = records.get("config", {}).get("bus.channel", "can0")  # the frames' interface
@@ -87,6 +90,24 @@ def _collect(path: PathLike, shift: int, events: list[tuple[int, int, int, tuple
         else:  # signals: the frames topic is not among the wanted ones
             events.append((t + shift, 2, seq, (topic, t + shift, msg)))
     return frames
+
+
+def _one_copy_of_each_frame(events: list[tuple[int, int, int, tuple[Any, ...]]]
+                            ) -> list[tuple[int, int, int, tuple[Any, ...]]]:
+    """Every side logs every frame it saw; a frame's sender logged it with its tx time, the
+    other side as foreign (rig.bus.frames.FOREIGN). Keep the sender's copy, and one copy of a
+    frame no side sent (a real drive's, a stranger's). One frame, one kernel receive time: the
+    sides' copies have the same rx on the merged clock, ID and data."""
+    owned = {(e[0], *e[3][0]) for e in events if e[1] == 0 and e[3][3] != FOREIGN}
+    kept, foreign = [], set()
+    for e in events:
+        if e[1] == 0 and e[3][3] == FOREIGN:
+            key = (e[0], *e[3][0])
+            if key in owned or key in foreign:
+                continue
+            foreign.add(key)
+        kept.append(e)
+    return kept
 
 
 def _merged_metadata(sides: list[SideLog], base_epoch: int) -> dict[str, dict[str, str]]:

@@ -32,7 +32,7 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
-from rig.bus.frames import Frame, TimedFrame
+from rig.bus.frames import FOREIGN, Frame, TimedFrame
 from rig.errors import ConfigError, LogFormatError
 from rig.logs.writer import (
     KIND_KEY,
@@ -433,7 +433,8 @@ def frame_latencies_ns(path: PathLike, can_id: int | None = None) -> list[int]:
         return [
             int(d["rx_ns"]) - int(d["tx_ns"])
             for d in _frame_dicts(path)
-            if not d.get("is_error") and (can_id is None or d["id"] == can_id)
+            if not d.get("is_error") and d.get("sender") != FOREIGN  # no tx time known
+            and (can_id is None or d["id"] == can_id)
         ]
     except (KeyError, TypeError, ValueError) as exc:
         if isinstance(exc, LogFormatError):

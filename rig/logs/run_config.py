@@ -15,9 +15,10 @@ import os
 from dataclasses import dataclass
 from typing import Any
 
+from rig.bus.frames import FOREIGN
 from rig.canopen.protocol import Scaling
 from rig.errors import ConfigError, LogFormatError
-from rig.logs.reader import read_metadata
+from rig.logs.reader import read_frames, read_metadata
 from rig.plant_params import PlantParams
 from rig.rig_config import ControllerConfig, RigConfig
 
@@ -42,10 +43,14 @@ class LoggedConfig:
     side: str = ""  # a real-time run's "drive" or "control" log, "both", "merged"; "" virtual
 
     def require_whole_run(self) -> None:
-        """LogFormatError for one side's log of a two-process run: it lacks the other's frames."""
-        if self.side in ("drive", "control"):
+        """LogFormatError for one side's log that lacks the other side's frames.
+
+        Side logs hold every frame their process saw (the other side's as foreign); logs
+        written before that hold only their own frames, and cannot replay."""
+        if self.side in ("drive", "control") and not any(
+                tf.sender == FOREIGN for tf in read_frames(self.path)):
             raise LogFormatError(
-                f"{self.path} is the {self.side} side's own log: it holds only the frames that "
+                f"{self.path} is the {self.side} side's own log and holds only the frames that "
                 "side sent; re-simulate the merged log (dip-rig simulate --realtime --out)")
 
     @property

@@ -52,7 +52,7 @@ from typing import TYPE_CHECKING, Any
 
 from rig.bus.delay_stage import DelayStage
 from rig.bus.frame_io import Received, frame_io
-from rig.bus.frames import Frame
+from rig.bus.frames import FOREIGN, Frame
 from rig.bus.node import EXTENDED, Node
 from rig.bus.wire_timing import transmission_table
 from rig.errors import ConfigError
@@ -353,10 +353,13 @@ class RealTimeRunner:
         self.bus_busy_ns += self._wire[len(frame.data), frame.is_extended]
         self.pacing.handled(now - rx)
         own = self._own_echo(frame)
-        if own is None:
-            self.foreign += 1
+        if own is None:  # logged too: a log of one side (say, against a real drive) then
+            self.foreign += 1  # holds what its nodes saw, and replays on its own
             self._last_remote = now
-            sender = ""
+            sender = FOREIGN
+            if self.log is not None:
+                seen = rx if rx > 0 else 0
+                self.log.frame(frame, seen, seen, FOREIGN)
         else:
             tx, sender = own
             if self.log is not None:

@@ -1,0 +1,92 @@
+"""The two real-time sides as they run against each other (here in two threads on python-can's
+virtual bus, each with its own bus object, runner and log): each side's log holds every frame
+it saw, the controller's alone replays, and the merged log keeps every frame once."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+import pytest
+from rig_run import CONTROLLER
+
+from cosim.realtime.plant_side import run_drive
+from cosim.virtual.episode import PlantRunConfig
+from rig.bus.config import BusOptions
+from rig.bus.frames import FOREIGN
+from rig.logs.merge import merge_logs
+from rig.logs.reader import read_frames
+from rig.realtime.clock import realtime_offset_ns
+from rig.realtime.control_side import run_control
+from rig.replay.check import check_controller
+from rig.rig_config import RigConfig
+
+RIG = RigConfig().with_delay(command_s=0.004)
+DURATION_S = 2.0
+
+
+@pytest.fixture(scope="module")
+def side_logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    out = tmp_path_factory.mktemp("sides")
+    bus = BusOptions(interface="virtual", channel=f"sides-{time.monotonic_ns()}",
+                     delay_stage=True)
+    epoch, offset = time.monotonic_ns(), realtime_offset_ns()
+    logs = {"drive": out / "drive.mcap", "control": out / "control.mcap"}
+    drive = threading.Thread(target=run_drive, args=(
+        PlantRunConfig(rig=RIG, duration_s=DURATION_S), bus),
+        kwargs={"log_path": logs["drive"], "epoch_ns": epoch, "clock_offset_ns": offset})
+    drive.start()
+    time.sleep(0.5)  # the drive's bus and FMU are up before the controller's NMT start
+    run_control(RIG, CONTROLLER, bus, log_path=logs["control"], epoch_ns=epoch,
+                clock_offset_ns=offset, duration_s=DURATION_S)
+    drive.join(30)
+    assert not drive.is_alive()
+    return logs
+
+
+def _frames(path: Path, within: tuple[int, int] | None = None
+            ) -> Counter[tuple[int, int, bytes]]:
+    """(rx, ID, data) of the log's frames (received within ``within``, ns, if given)."""
+    lo, hi = within or (0, 2**63)
+    return Counter((tf.rx_ns, tf.frame.can_id, tf.frame.data) for tf in read_frames(path)
+                   if lo <= tf.rx_ns <= hi)
+
+
+def _both_running(logs: dict[str, Path]) -> tuple[int, int]:
+    """While both sides ran: from the later first frame to the earlier last one, ns."""
+    spans = [[tf.rx_ns for tf in read_frames(path)] for path in logs.values()]
+    return max(min(rx) for rx in spans), min(max(rx) for rx in spans)
+
+
+@pytest.mark.realtime
+def test_each_side_logs_every_frame_it_saw(side_logs: dict[str, Path]) -> None:
+    drive, control = (list(read_frames(side_logs[s])) for s in ("drive", "control"))
+    # the same frames, seen by both: a side's own with its sender, the other's as foreign
+    span = _both_running(side_logs)
+    assert _frames(side_logs["drive"], span) == _frames(side_logs["control"], span)
+    assert {tf.sender for tf in control if tf.frame.can_id == 0x181} == {FOREIGN}
+    assert {tf.sender for tf in drive if tf.frame.can_id == 0x181} == {"drive"}
+    assert all(tf.tx_ns == tf.rx_ns for tf in control if tf.sender == FOREIGN)
+    assert len(control) > 6 * DURATION_S / 0.005 * 0.9  # SYNC, 4 TPDOs, RPDO each cycle
+
+
+@pytest.mark.realtime
+def test_the_controllers_own_log_replays(side_logs: dict[str, Path]) -> None:
+    check = check_controller(side_logs["control"])
+    assert check.ok, check.describe()
+    assert check.by_id[0x201] > 0.9 * DURATION_S / 0.005
+
+
+@pytest.mark.realtime
+def test_the_merged_log_keeps_each_frame_once_with_its_sender(side_logs: dict[str, Path],
+                                                              tmp_path: Path) -> None:
+    merged = tmp_path / "merged.mcap"
+    merge_logs([side_logs["drive"], side_logs["control"]], merged)
+    frames = list(read_frames(merged))
+    span = _both_running(side_logs)
+    assert _frames(merged, span) == _frames(side_logs["control"], span)  # each once
+    both = _frames(side_logs["drive"]) | _frames(side_logs["control"])
+    assert _frames(merged) == both  # and nothing that either side saw is lost
+    assert FOREIGN not in {tf.sender for tf in frames}  # every one from its sender's log
