@@ -8,13 +8,19 @@ the checks:
    powering up sends it by itself);
 2. identify: 0x1000 device type (profile 402 for the drive, 406 for the encoders), 0x1018
    identity; the drive's 0x6502 supported drive modes must include cyclic synchronous torque;
-   0x6076 rated torque;
+   0x6076 rated torque; the scaling (:func:`check_scaling`): 0x608F position encoder
+   resolution and 0x6091 gear ratio must be the rig's (refused, naming both values, when they
+   differ), 0x6076 is adopted (the report's ``scaling`` is the rig's with it);
 3. configure (:func:`plan`): the PDOs of ``rig.canopen.protocol`` (RPDO1 controlword + target
    torque; TPDO1 statusword + position, TPDO2 velocity + torque; encoder TPDO1 position +
    speed) by the CiA 301 procedure, every other PDO the EDS lists disabled, SYNC transmission
    type 1 for the TPDOs, heartbeat producer 0x1017 and the drive's consumer 0x1016.1 (the
    controller's heartbeat), 0x6060 = 10 (checked in 0x6061), 0x6072 from the rig's torque limit;
-4. NMT start of the configured nodes.
+4. NMT start of the configured nodes (``start=False``: left Pre-operational, configured, for
+   a real-time loop whose own NMT start starts them: rig.realtime.control_side).
+
+:func:`bring_up_on_bus` runs it on a python-can bus the caller keeps: the library's Network and
+its notifier thread live only for the bring-up.
 
 Errors (:class:`BringupError`): a missing required object (named), a wrong profile, no CST, an
 SDO abort (object, value, abort code) or timeout: one line each, and no node is started.
@@ -22,10 +28,13 @@ SDO abort (object, value, abort code) or timeout: one line each, and no node is 
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from fractions import Fraction
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -40,7 +49,10 @@ from rig.errors import RigError
 from rig.rig_config import RigConfig
 
 if TYPE_CHECKING:
+    import can
     import canopen
+
+    from rig.canopen.protocol import Scaling
 
 CST_MODE = 10
 CST_BIT = 1 << (CST_MODE - 1)  # 0x6502 bit 9
@@ -124,6 +136,8 @@ class DeviceReport:
     supported_modes: list[str] = field(default_factory=list)
     rated_torque_mnm: int | None = None
     mode_display: int | None = None
+    encoder_resolution: list[int] = field(default_factory=list)  # 0x608F.1, .2 as read
+    gear_ratio: list[int] = field(default_factory=list)  # 0x6091.1, .2 as read
     written: list[dict[str, Any]] = field(default_factory=list)
     missing: list[str] = field(default_factory=list)
 
@@ -133,9 +147,18 @@ class BringupReport:
     devices: list[DeviceReport]
     dry_run: bool
     started: bool = False
+    #: The rig's scaling with what the drive told (0x6076 adopted); None: not read (dry run).
+    scaling: Scaling | None = None
+    adopted: list[str] = field(default_factory=list)  # one line per value adopted
 
     def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        out = asdict(dataclasses.replace(self, scaling=None))
+        out["scaling"] = None if self.scaling is None else _scaling_dict(self.scaling)
+        return out
+
+
+def _scaling_dict(s: Scaling) -> dict[str, Any]:
+    return {f.name: getattr(s, f.name) for f in dataclasses.fields(s) if f.init}
 
 
 def role_of(node_id: int) -> str:
@@ -241,6 +264,50 @@ def plan(od: canopen.ObjectDictionary, node_id: int, role: str, rig: RigConfig,
     return writes
 
 
+def check_scaling(rig: RigConfig, drive: DeviceReport) -> tuple[Scaling, list[str]]:
+    """The rig's scaling against what the drive reported; the scaling to run with and a line
+    per value adopted. Raises :class:`BringupError` (one line: object, both values).
+
+    0x608F position encoder resolution and 0x6091 gear ratio describe the machine the rig's
+    conversions of position and velocity assume (and 0x6064's unit): a difference means the
+    rig's model or the drive's setting is wrong, which only a person can tell: refused.
+    0x6076 motor rated torque is the motor's own, and only the unit of the torque objects
+    (0x6071, 0x6077 and 0x6072 are per mille of it): adopted, the rig's limit kept in N m.
+    """
+    s = rig.scaling
+    nid = drive.node_id
+    if drive.encoder_resolution:
+        increments, revolutions = drive.encoder_resolution
+        if not revolutions or Fraction(increments, revolutions) != s.motor_counts_per_rev:
+            raise BringupError(
+                f"node {nid}: position encoder resolution 0x608F = {increments} increments / "
+                f"{revolutions} motor revolutions, the rig's Scaling.motor_counts_per_rev = "
+                f"{s.motor_counts_per_rev}: refused (cart position and velocity would be "
+                "scaled wrong); make them agree")
+    if drive.gear_ratio:
+        motor, shaft = drive.gear_ratio
+        if not shaft or not math.isclose(motor / shaft, s.gear_ratio, rel_tol=1e-6):
+            raise BringupError(
+                f"node {nid}: gear ratio 0x6091 = {motor} motor / {shaft} shaft revolutions, "
+                f"the rig's Scaling.gear_ratio = {s.gear_ratio:g}: refused (cart force, "
+                "position and velocity would be scaled wrong); make them agree")
+    rated = drive.rated_torque_mnm
+    if rated is None or rated == s.rated_torque_mnm:
+        return s, []
+    limit_mnm = s.max_torque_permille * s.rated_torque_mnm / 1000
+    permille = round(limit_mnm * 1000 / rated)
+    try:
+        adopted = dataclasses.replace(s, rated_torque_nm=rated / 1000,
+                                      max_torque_permille=permille)
+    except RigError as exc:
+        raise BringupError(f"node {nid}: motor rated torque 0x6076 = {rated} mN m cannot carry "
+                           f"the rig's torque limit {limit_mnm / 1000:g} N m: {exc}") from exc
+    return adopted, [f"node {nid}: motor rated torque 0x6076 = {rated} mN m, the rig's "
+                     f"Scaling.rated_torque_nm = {s.rated_torque_nm:g} N m: adopted the drive's "
+                     f"(torques on the bus are per mille of it; 0x6072 = {permille} keeps the "
+                     f"rig's limit of {limit_mnm / 1000:g} N m)"]
+
+
 # ---- on the bus -----------------------------------------------------------------------------
 
 def _sdo_error(node_id: int, action: str, exc: Exception) -> BringupError:
@@ -303,10 +370,11 @@ def bring_up(network: canopen.Network | None, rig: RigConfig, *,
              node_ids: Sequence[int] = (NodeId.DRIVE, NodeId.ENC_LOWER, NodeId.ENC_UPPER),
              eds: dict[int, Path] | None = None, dry_run: bool = False,
              boot_timeout_s: float = 2.0, sdo_timeout_s: float = 0.5,
-             mode_timeout_s: float = 1.0, wait_boot: bool = False,
+             mode_timeout_s: float = 1.0, wait_boot: bool = False, start: bool = True,
              progress: Callable[[str], None] | None = None) -> BringupReport:
     """Bring the nodes up on ``network`` (connected); ``dry_run``: plan from the EDS only,
-    touch no bus (``network`` may be None). Raises :class:`BringupError`."""
+    touch no bus (``network`` may be None); ``start``: NMT start them at the end.
+    Raises :class:`BringupError`."""
     import canopen
 
     say = progress or (lambda line: None)
@@ -364,7 +432,19 @@ def bring_up(network: canopen.Network | None, rig: RigConfig, *,
             r.rated_torque_mnm = n.read(0x6076)
             if not r.rated_torque_mnm:
                 raise BringupError(f"node {n.id}: motor rated torque 0x6076 is 0")
+            for index, into in ((0x608F, r.encoder_resolution), (0x6091, r.gear_ratio)):
+                od = n.node.object_dictionary
+                if _has(od, index, 1) and _has(od, index, 2):
+                    values = [n.read(index, sub, required=False) for sub in (1, 2)]
+                    if None not in values:
+                        into.extend(v for v in values if v is not None)
         say(f"node {n.id}: CiA {profile} {n.role}, identity {r.identity}")
+    scaling, adopted = rig.scaling, []
+    for n in nodes.values():
+        if n.role == "drive":
+            scaling, adopted = check_scaling(rig, reports[n.id])
+    for line in adopted:
+        say(line)
     # 3. configure
     for n in nodes.values():
         r = reports[n.id]
@@ -382,7 +462,30 @@ def bring_up(network: canopen.Network | None, rig: RigConfig, *,
             r.mode_display = shown
         say(f"node {n.id}: configured ({len(r.written)} SDO writes)")
     # 4. start
-    for n in nodes.values():
-        network.send_message(0, bytes([NmtCommand.START, n.id]))
-    say("NMT start sent")
-    return BringupReport(list(reports.values()), dry_run=False, started=True)
+    if start:
+        for n in nodes.values():
+            network.send_message(0, bytes([NmtCommand.START, n.id]))
+        say("NMT start sent")
+    return BringupReport(list(reports.values()), dry_run=False, started=start,
+                         scaling=scaling, adopted=adopted)
+
+
+def bring_up_on_bus(bus: can.BusABC, rig: RigConfig, *, notifier_cycle_s: float = 0.02,
+                    **options: Any) -> BringupReport:
+    """:func:`bring_up` through a ``canopen.Network`` on ``bus``, which stays open and the
+    caller's: the network's notifier thread is stopped before this returns (or raises), so
+    nothing else reads the bus and a real-time loop after it has the CPU. ``options``:
+    those of :func:`bring_up`."""
+    import canopen
+
+    network = canopen.Network(bus)
+    network.NOTIFIER_CYCLE = notifier_cycle_s  # its thread notices the stop this soon
+    network.connect()
+    try:
+        return bring_up(network, rig, **options)
+    finally:
+        notifier = network.notifier
+        if notifier is not None:
+            notifier.stop(max(1.0, 10 * notifier_cycle_s))
+        network.notifier = None
+        network.bus = None  # not the network's to shut down

@@ -60,19 +60,13 @@ def _bringup(args: argparse.Namespace) -> int:
     if args.dry_run:
         report = bring_up(None, rig, node_ids=ids, eds=eds, dry_run=True)
     else:
-        import canopen
-
         from rig.bus.config import open_bus
+        from rig.canopen.bringup import bring_up_on_bus
 
-        options = bus_options(args)
-        network = canopen.Network(open_bus(options))
-        network.connect()
-        try:
-            report = bring_up(network, rig, node_ids=ids, eds=eds, progress=progress,
-                              boot_timeout_s=args.boot_timeout, sdo_timeout_s=args.sdo_timeout,
-                              wait_boot=args.wait_boot)
-        finally:
-            network.disconnect()
+        with open_bus(bus_options(args)) as bus:
+            report = bring_up_on_bus(bus, rig, node_ids=ids, eds=eds, progress=progress,
+                                     boot_timeout_s=args.boot_timeout,
+                                     sdo_timeout_s=args.sdo_timeout, wait_boot=args.wait_boot)
     if args.json:
         print(json.dumps(report.as_dict(), indent=2))
         return 0
