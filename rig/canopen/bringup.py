@@ -439,7 +439,7 @@ def bring_up(network: canopen.Network | None, rig: RigConfig, *,
                     if None not in values:
                         into.extend(v for v in values if v is not None)
         say(f"node {n.id}: CiA {profile} {n.role}, identity {r.identity}")
-    scaling, adopted = rig.scaling, []
+    scaling, adopted = rig.scaling, list[str]()
     for n in nodes.values():
         if n.role == "drive":
             scaling, adopted = check_scaling(rig, reports[n.id])

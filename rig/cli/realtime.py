@@ -73,6 +73,15 @@ def add_parsers(sub: Any) -> None:
     add_bus_arguments(p, bitrate=False)
     p.add_argument("--duration", type=float, metavar="SECONDS",
                    help="stop after this long (default: when the drive side ends, or Ctrl-C)")
+    b = p.add_argument_group("CANopen bring-up (as dip-rig bringup, before the loop)")
+    b.add_argument("--no-bringup", action="store_true",
+                   help="skip it: the drive and encoders were configured by hand (then the "
+                        "rig's scaling is used as it is, 0x6076 included)")
+    b.add_argument("--eds", type=Path, metavar="FILE",
+                   help="the drive's EDS (default: the rig's rig/canopen/drive.eds)")
+    b.add_argument("--encoder-eds", type=Path, metavar="FILE",
+                   help="the encoders' EDS (default: rig/canopen/encoder.eds)")
+    b.add_argument("--sdo-timeout", type=float, default=0.5, metavar="SECONDS")
     _side_arguments(p, "control")
 
     p = sub.add_parser("vcan", help="create or delete a vcan whose delay netem makes (root)")
@@ -157,10 +166,23 @@ def _control(args: argparse.Namespace) -> int:
                                       description=args.description or "explicit gains")
     else:
         controller = controller_config(args, plant_params(args))
+    bringup = None
+    if not args.no_bringup:
+        from rig.realtime.control_side import BringupOptions
+
+        for path in (args.eds, args.encoder_eds):
+            if path is not None and not path.is_file():
+                raise ConfigError(f"EDS file {path} does not exist")
+        progress = None if args.json else (lambda line: print(f"bring-up: {line}", flush=True))
+        bringup = BringupOptions(eds=args.eds, encoder_eds=args.encoder_eds,
+                                 sdo_timeout_s=args.sdo_timeout, progress=progress)
+    elif args.eds is not None or args.encoder_eds is not None:
+        raise ConfigError("--eds and --encoder-eds are for the bring-up: drop --no-bringup")
     outcome = run_control(rig_config(args), controller, bus_options(args),
                           log_path=_log_path(args, "control"), epoch_ns=args.epoch_ns,
                           clock_offset_ns=args.clock_offset_ns,
-                          duration_s=args.duration, startup_timeout_s=args.wait)
+                          duration_s=args.duration, startup_timeout_s=args.wait,
+                          bringup=bringup)
     c = outcome.summary["controller"]
     return _finish(outcome, args, f"Control side: {c['sync_cycles']} cycles, {c['commands']} "
                                   f"commands ({outcome.stop_reason}); "

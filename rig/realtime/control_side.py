@@ -6,6 +6,15 @@ SYNC timer, which the runner fires on the wall clock and whose jitter it reports
 device that boots after the network was started, stop the network when the run ends, and end
 the run when the drive reports it has stopped.
 
+Before the loop, unless told not to (``bringup=None``), the controller is the CANopen master
+of rig.canopen.bringup on the same bus object: it resets the devices' communication, waits for
+their boot-up (as long as it waits for the drive side to appear), checks and configures them
+over SDO, and leaves them Pre-operational; the library's notifier thread is stopped then, and
+the loop's own NMT start (ControllerNode.start) starts them. The drive's 0x6076 is adopted
+(the run's scaling: rig.canopen.bringup.check_scaling). A bring-up that fails sends NMT stop
+to all nodes (the simulated drive side ends its run on it; a real drive stays Stopped, nothing
+enabled) and raises the one-line BringupError.
+
 The run ends after ``duration_s`` (if given), when the drive side reports STOPPED or goes
 silent, or on SIGINT/SIGTERM.
 
@@ -14,8 +23,12 @@ Call sequence: ``run_control(rig, controller, bus, ...)`` once -> :class:`SideOu
 
 from __future__ import annotations
 
+import dataclasses
+import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from rig.bus.config import BusOptions, open_bus
 from rig.bus.delay_stage import DelayStage
@@ -37,7 +50,55 @@ from rig.realtime.clock import RunClock
 from rig.realtime.runner import RealTimeRunner, SideOutcome, open_log, stop_on_signals
 from rig.rig_config import ControllerConfig, RigConfig, seconds_to_ns
 
+if TYPE_CHECKING:
+    import can
+
+    from rig.canopen.bringup import BringupReport
+
 _DEVICES = (NodeId.DRIVE, NodeId.ENC_LOWER, NodeId.ENC_UPPER)
+
+
+@dataclass(frozen=True)
+class BringupOptions:
+    """The bring-up before the loop: EDS files (None: the rig's), timeouts (a boot timeout of
+    None: the side's startup timeout, as the drive side may still be starting)."""
+
+    eds: Path | None = None
+    encoder_eds: Path | None = None
+    boot_timeout_s: float | None = None
+    sdo_timeout_s: float = 0.5
+    progress: Callable[[str], None] | None = None
+
+
+def bring_up_devices(can_bus: can.BusABC, rig: RigConfig, options: BringupOptions,
+                     startup_timeout_s: float) -> tuple[BringupReport, float]:
+    """The bring-up on ``can_bus`` (left open, its notifier stopped); the report and its
+    seconds. On failure NMT stop goes to all nodes before the error propagates."""
+    from rig.canopen.bringup import bring_up_on_bus, default_eds, role_of
+
+    eds = {nid: (options.eds if role_of(nid) == "drive" else options.encoder_eds)
+           or default_eds(nid) for nid in _DEVICES}
+    began = time.monotonic()
+    try:
+        report = bring_up_on_bus(
+            can_bus, rig, node_ids=_DEVICES, eds=eds, start=False,
+            boot_timeout_s=startup_timeout_s if options.boot_timeout_s is None
+            else options.boot_timeout_s,
+            sdo_timeout_s=options.sdo_timeout_s, progress=options.progress)
+    except BaseException:
+        _stop_network(can_bus)
+        raise
+    return report, time.monotonic() - began
+
+
+def _stop_network(can_bus: can.BusABC) -> None:
+    """NMT stop to all nodes, best effort (the bus may be what failed)."""
+    import can
+
+    try:
+        can_bus.send(Frame(int(CobId.NMT), encode_nmt(NmtCommand.STOP, 0)).to_message())
+    except (can.CanError, OSError, ValueError):
+        pass
 
 
 class NetworkMaster(Node):
@@ -68,31 +129,46 @@ class NetworkMaster(Node):
 def run_control(rig: RigConfig, controller: ControllerConfig, bus: BusOptions, *,
                 log_path: Path | None = None, epoch_ns: int | None = None,
                 clock_offset_ns: int | None = None,
-                duration_s: float | None = None, startup_timeout_s: float = 30.0
-                ) -> SideOutcome:
-    """Run the controller side until it ends (see the module docstring); writes ``log_path``."""
+                duration_s: float | None = None, startup_timeout_s: float = 30.0,
+                bringup: BringupOptions | None = None) -> SideOutcome:
+    """Run the controller side until it ends (see the module docstring); writes ``log_path``.
+
+    ``bringup``: bring the devices up over SDO first (None: they were configured by hand).
+    """
     delay_made_by = bus.delay_made_by(rig)
     end_after = None if duration_s is None else seconds_to_ns(duration_s, "duration")
     clock = RunClock(epoch_ns, clock_offset_ns)
-    node = ControllerNode(rig, controller)
-    master = NetworkMaster()
-    with open_bus(bus) as can_bus, open_log(log_path, frame_id=bus.channel) as log:
-        nodes, _faults = with_faults([node, master], rig)  # --fault: rig.bus.faults
-        runner = RealTimeRunner(
-            can_bus, nodes, rig=rig, clock=clock, log=log,
-            delay_stage=DelayStage(rig) if bus.delay_stage else None, remote="the drive side",
-            startup_timeout_ns=seconds_to_ns(startup_timeout_s, "startup timeout"),
-            period_tag="sync")
-        master.stop_run = runner.request_stop
-        if log is not None:
-            log.metadata("config", {"rig": rig.as_json(), "controller": controller.as_json(),
-                                    **realtime_fields(clock, bus, delay_made_by, "control")})
-            log.metadata("provenance", library_versions())
-        with stop_on_signals(runner):
-            outcome = runner.run(None if end_after is None else clock.now_ns() + end_after)
-        summary = {"side": "control", "controller": node.summary(), "runner": outcome.as_dict(),
-                   "late_starts": master.late_starts}
-        if log is not None:
-            log.close(summary)
+    # what takes long (tc, package metadata) before the bring-up: the drive side counts the
+    # silence between its last SDO request and the loop's first frame
+    fields, versions = realtime_fields(clock, bus, delay_made_by, "control"), library_versions()
+    brought_up: dict[str, Any] | None = None
+    with open_bus(bus) as can_bus:
+        if bringup is not None:
+            report, seconds = bring_up_devices(can_bus, rig, bringup, startup_timeout_s)
+            if report.scaling is not None:
+                rig = dataclasses.replace(rig, scaling=report.scaling)
+            brought_up = {**report.as_dict(), "seconds": seconds}
+        node = ControllerNode(rig, controller)
+        master = NetworkMaster()
+        with open_log(log_path, frame_id=bus.channel) as log:
+            nodes, _faults = with_faults([node, master], rig)  # --fault: rig.bus.faults
+            runner = RealTimeRunner(
+                can_bus, nodes, rig=rig, clock=clock, log=log,
+                delay_stage=DelayStage(rig) if bus.delay_stage else None,
+                remote="the drive side",
+                startup_timeout_ns=seconds_to_ns(startup_timeout_s, "startup timeout"),
+                period_tag="sync")
+            master.stop_run = runner.request_stop
+            if log is not None:
+                log.metadata("config", {"rig": rig.as_json(),
+                                        "controller": controller.as_json(), **fields})
+                log.metadata("provenance", versions)
+            with stop_on_signals(runner):
+                outcome = runner.run(None if end_after is None else clock.now_ns() + end_after)
+            summary = {"side": "control", "controller": node.summary(),
+                       "runner": outcome.as_dict(), "late_starts": master.late_starts,
+                       "bringup": brought_up}
+            if log is not None:
+                log.close(summary)
     return SideOutcome("control", outcome.stop_reason, outcome.remote_lost, summary,
                        str(log_path) if log_path else None)
