@@ -7,6 +7,7 @@ and CST; after the bring-up its dictionary holds what the rig needs.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from collections.abc import Callable, Iterator
@@ -18,7 +19,7 @@ import canopen
 import pytest
 
 from rig.canopen.bringup import BringupError, bring_up
-from rig.canopen.protocol import DRIVE_EDS_PATH
+from rig.canopen.protocol import DRIVE_EDS_PATH, Scaling
 from rig.cli.main import main
 from rig.rig_config import RigConfig
 
@@ -212,3 +213,26 @@ def test_cli_timeout_is_one_line(capsys: pytest.CaptureFixture[str]) -> None:
                  "--boot-timeout", "0.2"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "node 1: no boot-up message within 0.2 s" in err[0]
+
+
+def test_the_drives_gear_ratio_must_be_the_rigs_its_rated_torque_is_adopted(
+        make_third: Callable[..., ThirdParty]) -> None:
+    third = make_third()  # 0x608F 4096 / 1 and 0x6091 1 / 1 as the rig's; 0x6076 = 500 mN m
+    geared = dataclasses.replace(RigConfig(), scaling=Scaling(gear_ratio=2.0))
+    with pytest.raises(BringupError) as err:
+        bring_up(third.master, geared, node_ids=(1,), eds={1: third.eds})
+    assert str(err.value) == ("node 1: gear ratio 0x6091 = 1 motor / 1 shaft revolutions, the "
+                              "rig's Scaling.gear_ratio = 2: refused (cart force, position and "
+                              "velocity would be scaled wrong); make them agree")
+    assert third.value(0x6060) == 8  # nothing written
+    report = bring_up(third.master, RigConfig(), node_ids=(1,), eds={1: third.eds}, start=False)
+    assert report.scaling == Scaling(rated_torque_nm=0.5, max_torque_permille=4000)
+    assert report.scaling.max_force_n == RigConfig().scaling.max_force_n  # the limit kept
+    assert report.adopted == [
+        "node 1: motor rated torque 0x6076 = 500 mN m, the rig's Scaling.rated_torque_nm = 1 "
+        "N m: adopted the drive's (torques on the bus are per mille of it; 0x6072 = 4000 keeps "
+        "the rig's limit of 2 N m)"]
+    assert third.value(0x6072) == 4000
+    assert json.loads(json.dumps(report.as_dict()))["scaling"]["rated_torque_nm"] == 0.5
+    time.sleep(0.1)
+    assert not report.started and third.drive.nmt.state == "PRE-OPERATIONAL"
