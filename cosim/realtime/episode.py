@@ -22,14 +22,20 @@ from rig.logs.loop_delay import measure_loop_delays
 from rig.logs.run_meta import realtime_fields
 from rig.realtime.clock import RunClock
 from rig.realtime.control_side import NetworkMaster
+from rig.realtime.priority import enter_realtime
 from rig.realtime.runner import RealTimeRunner, RunnerResult, open_log, stop_on_signals
 from rig.rig_config import seconds_to_ns
 
 
-def run_realtime_episode(cfg: EpisodeConfig, bus: BusOptions, *, log_path: Path | None = None
-                         ) -> tuple[EpisodeResult, RunnerResult]:
-    """Run ``cfg`` on ``bus`` in real time in this process; the verdict and the pacing."""
+def run_realtime_episode(cfg: EpisodeConfig, bus: BusOptions, *, log_path: Path | None = None,
+                         rt_priority: int = 0) -> tuple[EpisodeResult, RunnerResult]:
+    """Run ``cfg`` on ``bus`` in real time in this process; the verdict and the pacing.
+
+    ``rt_priority`` > 0: first ask for SCHED_FIFO and locked memory (rig.realtime.priority):
+    for a process of its own, not for one that goes on to other work.
+    """
     delay_made_by = bus.delay_made_by(cfg.rig)
+    granted = enter_realtime(rt_priority) if rt_priority > 0 else {}
     with Plant(step_ns=cfg.rig.plant_step_ns) as plant:
         plant.start(cfg.params, cfg.initial_state())
         with (open_bus(bus) as can_bus,
@@ -40,7 +46,7 @@ def run_realtime_episode(cfg: EpisodeConfig, bus: BusOptions, *, log_path: Path 
             runner = RealTimeRunner(
                 can_bus, [*side.nodes, controller, master], rig=cfg.rig, clock=clock, log=log,
                 delay_stage=DelayStage(cfg.rig) if bus.delay_stage else None,
-                tick=side.access.tick, period_tag="sync")
+                tick=side.access.tick, period_tag="sync", os_realtime=granted)
             side.wire(runner)
             master.stop_run = runner.request_stop
             if log is not None:

@@ -47,6 +47,7 @@ from rig.canopen.protocol import (
 from rig.logs.run_meta import realtime_fields
 from rig.logs.writer import RunLogWriter
 from rig.realtime.clock import RunClock
+from rig.realtime.priority import enter_realtime
 from rig.realtime.runner import (
     RealTimeRunner,
     RunnerResult,
@@ -214,13 +215,17 @@ def log_fall(runner: RealTimeRunner, access: RealTimePlant, result: EpisodeResul
 
 def run_drive(run: PlantRunConfig, bus: BusOptions, *, log_path: Path | None = None,
               epoch_ns: int | None = None, clock_offset_ns: int | None = None,
-              ready_file: Path | None = None, startup_timeout_s: float = 30.0) -> SideOutcome:
+              ready_file: Path | None = None, startup_timeout_s: float = 30.0,
+              rt_priority: int = 0) -> SideOutcome:
     """Run the plant side until it ends (see the module docstring); writes ``log_path``.
+
+    ``rt_priority`` > 0: first ask for SCHED_FIFO and locked memory (rig.realtime.priority).
 
     ``ready_file`` is written once the bus is open and the FMU loaded, for a launcher that
     must not start the controller before (its NMT START would be missed).
     """
     delay_made_by = bus.delay_made_by(run.rig)
+    granted = enter_realtime(rt_priority) if rt_priority > 0 else {}
     with Plant(step_ns=run.rig.plant_step_ns) as plant:
         plant.start(run.params, run.initial_state())
         with (open_bus(bus) as can_bus,
@@ -231,7 +236,8 @@ def run_drive(run: PlantRunConfig, bus: BusOptions, *, log_path: Path | None = N
                 can_bus, with_faults(side.nodes, run.rig)[0], rig=run.rig, clock=clock, log=log,
                 delay_stage=DelayStage(run.rig) if bus.delay_stage else None,
                 tick=side.access.tick, remote="the controller",
-                startup_timeout_ns=seconds_to_ns(startup_timeout_s, "startup timeout"))
+                startup_timeout_ns=seconds_to_ns(startup_timeout_s, "startup timeout"),
+                os_realtime=granted)
             side.wire(runner)
             if log is not None:
                 log.metadata("config", config_record(

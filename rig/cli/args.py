@@ -132,3 +132,12 @@ def refuse_existing(*paths: Path | None, force: bool) -> None:
     for path in paths:
         if path is not None and not force and (path.exists() or path.is_symlink()):
             raise ConfigError(f"{path} exists; give --force to overwrite it")
+
+
+def add_rt_priority_argument(p: Any) -> None:
+    """``--rt-priority``: what a real-time side asks of the OS (rig.realtime.priority)."""
+    from rig.realtime.priority import DEFAULT_PRIORITY
+
+    p.add_argument("--rt-priority", type=int, default=DEFAULT_PRIORITY, metavar="N",
+                   help=f"ask for SCHED_FIFO priority N (1-99) and locked memory for the run "
+                        f"(granted to root; default {DEFAULT_PRIORITY}; 0: an ordinary process)")

@@ -32,6 +32,7 @@ from rig.errors import ConfigError, LogFormatError, RigError
 from rig.logs.reader import read_frames, read_metadata
 from rig.plant_params import PlantParams
 from rig.realtime.clock import realtime_offset_ns
+from rig.realtime.priority import DEFAULT_PRIORITY
 from rig.rig_config import NS, RigConfig
 
 if TYPE_CHECKING:
@@ -106,20 +107,22 @@ def _clock_argv(clock: tuple[int, int]) -> list[str]:
 
 
 def drive_argv(cfg: EpisodeConfig, bus: BusOptions, *, log: Path, clock: tuple[int, int],
-               ready_file: Path, startup_timeout_s: float) -> list[str]:
+               ready_file: Path, startup_timeout_s: float,
+               rt_priority: int = DEFAULT_PRIORITY) -> list[str]:
     return ["drive", *rig_argv(cfg.rig), *plant_argv(cfg.params), *bus_argv(bus),
             "--duration", repr(cfg.duration_s), "--theta1", repr(cfg.theta1_deg),
             "--theta2", repr(cfg.theta2_deg), "--out", str(log), *_clock_argv(clock),
-            "--ready-file", str(ready_file), "--wait", repr(startup_timeout_s), "--force"]
+            "--ready-file", str(ready_file), "--wait", repr(startup_timeout_s), "--force",
+            "--rt-priority", str(rt_priority)]
 
 
 def control_argv(cfg: EpisodeConfig, bus: BusOptions, *, log: Path, clock: tuple[int, int],
-                 startup_timeout_s: float) -> list[str]:
+                 startup_timeout_s: float, rt_priority: int = DEFAULT_PRIORITY) -> list[str]:
     c = cfg.controller
     return ["control", *rig_argv(cfg.rig), *bus_argv(bus),
             "--gains", ",".join(repr(g) for g in c.gains), "--max-force", repr(c.max_force_n),
             "--description", c.description, "--out", str(log), *_clock_argv(clock),
-            "--wait", repr(startup_timeout_s), "--force"]
+            "--wait", repr(startup_timeout_s), "--force", "--rt-priority", str(rt_priority)]
 
 
 # --- supervision ---------------------------------------------------------------------------
@@ -250,8 +253,10 @@ def _side_summary(path: Path) -> dict[str, Any] | None:
 
 
 def run_realtime_processes(cfg: EpisodeConfig, bus: BusOptions, out: Path, *,
-                           startup_timeout_s: float = 60.0) -> RealtimeRun:
-    """Run ``cfg`` on ``bus`` as two processes; merge their logs into ``out``."""
+                           startup_timeout_s: float = 60.0,
+                           rt_priority: int = DEFAULT_PRIORITY) -> RealtimeRun:
+    """Run ``cfg`` on ``bus`` as two processes; merge their logs into ``out``. The sides ask
+    for SCHED_FIFO ``rt_priority`` and locked memory (0: ordinary processes)."""
     from rig.logs.loop_delay import measure_loop_delays
     from rig.logs.merge import merge_logs
 
@@ -270,9 +275,10 @@ def run_realtime_processes(cfg: EpisodeConfig, bus: BusOptions, out: Path, *,
     # one run clock for both sides, and one conversion of bus timestamps onto it
     clock = (time.monotonic_ns(), realtime_offset_ns())
     argvs = {"drive": drive_argv(cfg, bus, log=logs["drive"], clock=clock, ready_file=ready,
-                                 startup_timeout_s=startup_timeout_s),
+                                 startup_timeout_s=startup_timeout_s, rt_priority=rt_priority),
              "control": control_argv(cfg, bus, log=logs["control"], clock=clock,
-                                     startup_timeout_s=startup_timeout_s)}
+                                     startup_timeout_s=startup_timeout_s,
+                                     rt_priority=rt_priority)}
     notes: list[str] = []
     try:
         codes, interrupted = _supervise(argvs, ready, startup_timeout_s, cfg.duration_s + 10.0,

@@ -21,6 +21,7 @@ from rig.cli.args import (
     add_force_argument,
     add_plant_arguments,
     add_rig_arguments,
+    add_rt_priority_argument,
     can_id_arg,
     controller_config,
     default_log_path,
@@ -48,6 +49,7 @@ def _side_arguments(p: argparse.ArgumentParser, side: str) -> None:
     g.add_argument("--wait", type=float, default=30.0, metavar="SECONDS",
                    help="how long to wait for the other side to appear (default 30)")
     g.add_argument("--json", action="store_true", help="print a JSON summary")
+    add_rt_priority_argument(g)
 
 
 def add_parsers(sub: Any) -> None:
@@ -146,7 +148,7 @@ def _drive(args: argparse.Namespace) -> int:
     outcome = run_drive(run, bus_options(args), log_path=_log_path(args, "drive"),
                         epoch_ns=args.epoch_ns, clock_offset_ns=args.clock_offset_ns,
                         ready_file=args.ready_file,
-                        startup_timeout_s=args.wait)
+                        startup_timeout_s=args.wait, rt_priority=args.rt_priority)
     r = outcome.summary["result"]
     verdict = ("held upright" if r["stabilized"] else f"FELL ({r['stop_reason']})" if r["fell"]
                else "not held to the end")
@@ -182,7 +184,7 @@ def _control(args: argparse.Namespace) -> int:
                           log_path=_log_path(args, "control"), epoch_ns=args.epoch_ns,
                           clock_offset_ns=args.clock_offset_ns,
                           duration_s=args.duration, startup_timeout_s=args.wait,
-                          bringup=bringup)
+                          bringup=bringup, rt_priority=args.rt_priority)
     c = outcome.summary["controller"]
     return _finish(outcome, args, f"Control side: {c['sync_cycles']} cycles, {c['commands']} "
                                   f"commands ({outcome.stop_reason}); "
@@ -225,7 +227,8 @@ def simulate_realtime(args: argparse.Namespace, cfg: Any, log_path: Path | None)
     if bus.interface == "virtual" or args.one_process:
         from cosim.realtime.episode import run_realtime_episode
 
-        result, runner = run_realtime_episode(cfg, bus, log_path=log_path)
+        result, runner = run_realtime_episode(cfg, bus, log_path=log_path,
+                                              rt_priority=args.rt_priority)
         summary = {**result.as_dict(), "realtime": {"delay_made_by": bus.delay_made_by(cfg.rig),
                                                     "both": runner.as_dict()}}
         _report(summary, cfg, args, [])
@@ -236,7 +239,8 @@ def simulate_realtime(args: argparse.Namespace, cfg: Any, log_path: Path | None)
         refuse_existing(*side_paths(log_path).values(), force=args.force)
     with tempfile.TemporaryDirectory() as tmp:
         out = log_path or Path(tmp) / "run.mcap"
-        run = run_realtime_processes(cfg, bus, out, startup_timeout_s=args.wait)
+        run = run_realtime_processes(cfg, bus, out, startup_timeout_s=args.wait,
+                                     rt_priority=args.rt_priority)
         summary = dict(run.summary)
         if log_path is None:
             summary["log_path"] = None

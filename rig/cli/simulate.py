@@ -13,6 +13,7 @@ from rig.cli.args import (
     add_force_argument,
     add_plant_arguments,
     add_rig_arguments,
+    add_rt_priority_argument,
     controller_config,
     default_log_path,
     plant_params,
@@ -42,6 +43,7 @@ def add_parsers(sub: Any) -> None:
                         "still crosses the bus (netem delays it on a vcan), and a machine with "
                         "one slow CPU (User-Mode Linux) keeps up better; the only way on "
                         "python-can's virtual bus")
+    add_rt_priority_argument(p)
     p.add_argument("--wait", type=float, default=60.0, metavar="SECONDS",
                    help="with --realtime: how long a side may take to start")
     from rig.bus.config import add_bus_arguments

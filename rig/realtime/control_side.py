@@ -47,6 +47,7 @@ from rig.canopen.protocol import (
 from rig.control.controller import ControllerNode
 from rig.logs.run_meta import library_versions, realtime_fields
 from rig.realtime.clock import RunClock
+from rig.realtime.priority import enter_realtime
 from rig.realtime.runner import RealTimeRunner, SideOutcome, open_log, stop_on_signals
 from rig.rig_config import ControllerConfig, RigConfig, seconds_to_ns
 
@@ -130,12 +131,14 @@ def run_control(rig: RigConfig, controller: ControllerConfig, bus: BusOptions, *
                 log_path: Path | None = None, epoch_ns: int | None = None,
                 clock_offset_ns: int | None = None,
                 duration_s: float | None = None, startup_timeout_s: float = 30.0,
-                bringup: BringupOptions | None = None) -> SideOutcome:
+                bringup: BringupOptions | None = None, rt_priority: int = 0) -> SideOutcome:
     """Run the controller side until it ends (see the module docstring); writes ``log_path``.
 
     ``bringup``: bring the devices up over SDO first (None: they were configured by hand).
+    ``rt_priority`` > 0: first ask for SCHED_FIFO and locked memory (rig.realtime.priority).
     """
     delay_made_by = bus.delay_made_by(rig)
+    granted = enter_realtime(rt_priority) if rt_priority > 0 else {}
     end_after = None if duration_s is None else seconds_to_ns(duration_s, "duration")
     clock = RunClock(epoch_ns, clock_offset_ns)
     # what takes long (tc, package metadata) before the bring-up: the drive side counts the
@@ -157,7 +160,7 @@ def run_control(rig: RigConfig, controller: ControllerConfig, bus: BusOptions, *
                 delay_stage=DelayStage(rig) if bus.delay_stage else None,
                 remote="the drive side",
                 startup_timeout_ns=seconds_to_ns(startup_timeout_s, "startup timeout"),
-                period_tag="sync")
+                period_tag="sync", os_realtime=granted)
             master.stop_run = runner.request_stop
             if log is not None:
                 log.metadata("config", {"rig": rig.as_json(),

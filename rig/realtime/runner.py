@@ -94,6 +94,7 @@ class RunnerResult:
     bus_busy_ns: int  # nominal wire time of those frames at the rig's bit rate
     pacing: dict[str, object]
     clock_offset_drift_ns: int
+    os_realtime: dict[str, str]  # what rig.realtime.priority granted the process
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -145,19 +146,22 @@ class RealTimeRunner:
     the run stops when no frame has come from it for ``silence_timeout_ns``, or none at all in
     ``startup_timeout_ns``. ``period_tag`` is the timer tag whose pacing is the control period
     (reported by rig.realtime.pacing).
-    ``tick`` steps whatever must follow the wall clock (the plant).
+    ``tick`` steps whatever must follow the wall clock (the plant). ``os_realtime``: what
+    the process was granted by rig.realtime.priority.enter_realtime, for the result.
     """
 
     def __init__(self, bus: can.BusABC, nodes: Sequence[Node], *, rig: RigConfig,
                  clock: RunClock, log: RunLogWriter | None = None,
                  delay_stage: DelayStage[Frame] | None = None, tick: Tick | None = None,
                  remote: str | None = None, startup_timeout_ns: int = 30 * NS,
-                 silence_timeout_ns: int = NS // 2, period_tag: str | None = None) -> None:
+                 silence_timeout_ns: int = NS // 2, period_tag: str | None = None,
+                 os_realtime: Mapping[str, str] | None = None) -> None:
         names = [node.name for node in nodes]
         if len(set(names)) != len(names):
             raise ConfigError(f"node names must be unique on one runner, got {names}")
         self.bus, self.rig, self.clock, self.log = bus, rig, clock, log
         self._io = frame_io(bus)
+        self._granted = dict(os_realtime or {})
         self.events = EventLog(log) if log is not None else None
         self._stage, self._tick, self.remote = delay_stage, tick, remote
         self._startup_ns, self._silence_ns = startup_timeout_ns, silence_timeout_ns
@@ -294,7 +298,7 @@ class RealTimeRunner:
             logged=self.logged, unconfirmed=unconfirmed, foreign=self.foreign,
             error_frames=self.error_frames, bus_busy_ns=self.bus_busy_ns,
             pacing=self.pacing.summary(wall, wall - idle),
-            clock_offset_drift_ns=clock.offset_drift_ns)
+            clock_offset_drift_ns=clock.offset_drift_ns, os_realtime=self._granted)
 
     def _wake(self, now: int, end_ns: int | None) -> int:
         wake = now + MAX_IDLE_NS

@@ -10,7 +10,6 @@ import json
 import os
 import subprocess
 import sys
-import warnings
 from pathlib import Path
 
 import pytest
@@ -22,8 +21,6 @@ from rig.logs.reader import read_frames, read_metadata
 pytestmark = [pytest.mark.vcan, pytest.mark.realtime]
 
 REPO = Path(__file__).resolve().parents[2]
-MAX_OVERRUNS = 10  # more: the machine did not keep real time; run again, not judged
-ATTEMPTS = 3
 
 
 def _side(*argv: str) -> subprocess.Popen[str]:
@@ -61,16 +58,8 @@ def _run(channel: str, tmp: Path) -> tuple[dict[str, object], dict[str, object],
 def test_control_brings_the_drive_up_over_sdo_then_holds_it(tmp_path: Path) -> None:
     channel = f"vbu{os.getpid() % 100_000}"
     assert main(["vcan", "up", "--channel", channel, "--no-verify"]) == 0
-    try:
-        for attempt in range(1, ATTEMPTS + 1):
-            tmp = tmp_path / f"attempt{attempt}"
-            tmp.mkdir()
-            drive, control, out, drive_log = _run(channel, tmp)
-            overruns = control["runner"]["pacing"]["overruns"]  # type: ignore[index]
-            if overruns <= MAX_OVERRUNS or attempt == ATTEMPTS:
-                break
-            warnings.warn(f"attempt {attempt}: {overruns} overruns: running again",
-                          stacklevel=1)
+    try:  # one run, judged as it came (no retries)
+        drive, control, out, drive_log = _run(channel, tmp_path)
     finally:
         vcan_down(channel)
     result = drive["result"]

@@ -10,7 +10,6 @@ from __future__ import annotations
 import os
 import threading
 import time
-import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -37,10 +36,6 @@ from rig.rig_config import RigConfig
 RIG = replace(RigConfig(), rpdo_timeout_periods=20, sync_timeout_periods=20,
               feedback_timeout_periods=20)
 
-
-# A run with more overruns than this did not happen in real time (a busy host): run again.
-MAX_OVERRUNS = 10
-ATTEMPTS = 3
 
 
 def _bus() -> BusOptions:
@@ -89,18 +84,12 @@ def _notifier_threads() -> list[str]:
 
 @pytest.mark.realtime
 def test_control_brings_the_drive_up_then_holds_the_pendulum(drive_side: Any) -> None:
-    for attempt in range(1, ATTEMPTS + 1):
-        bus = _bus()
-        drive = drive_side(bus, 3.0)
-        lines: list[str] = []
-        control = run_control(RIG, CONTROLLER, bus, startup_timeout_s=20.0,
-                              bringup=BringupOptions(progress=lines.append))
-        done = drive.join()
-        overruns = control.summary["runner"]["pacing"]["overruns"]
-        if overruns <= MAX_OVERRUNS or attempt == ATTEMPTS:
-            break
-        warnings.warn(f"attempt {attempt}: the machine did not keep real time ({overruns} "
-                      "overruns): not judged, running again", stacklevel=1)
+    bus = _bus()  # one run, judged as it came (no retries)
+    drive = drive_side(bus, 3.0)
+    lines: list[str] = []
+    control = run_control(RIG, CONTROLLER, bus, startup_timeout_s=20.0,
+                          bringup=BringupOptions(progress=lines.append))
+    done = drive.join()
     assert not _notifier_threads()  # the library's thread ended before the loop
     result = done.summary["result"]
     assert not result["fell"] and result["max_theta1_deg"] < 10, result  # held

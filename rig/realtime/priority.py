@@ -1,0 +1,52 @@
+"""What a real-time side asks of the operating system before its loop: a real-time scheduling
+class and memory that never faults.
+
+- ``SCHED_FIFO`` at a modest priority: the side runs as soon as a frame or timer wakes it,
+  ahead of every ordinary process on the machine (a launcher, a logger, a compiler). The loop
+  sleeps in ``select`` between events and uses a fraction of a CPU, and the kernel keeps 5 %
+  of every second for ordinary processes anyway (``sched_rt_runtime_us``).
+- ``mlockall(MCL_CURRENT | MCL_FUTURE)``: every page mapped now is faulted in and stays, so
+  the first pass through a code path or a buffer costs no page fault in the loop (in
+  User-Mode Linux, where a fault is a round trip through the host, the first second of a run
+  had 10-15 ms stalls).
+
+Both need privileges (root, or CAP_SYS_NICE / CAP_IPC_LOCK and RLIMIT_MEMLOCK); without them
+the side runs as an ordinary process and says so. Nothing here is undone: the process ends
+with its run.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+
+from rig.errors import ConfigError
+
+DEFAULT_PRIORITY = 10  # SCHED_FIFO 1..99: above ordinary processes, below kernel threads
+_MCL_CURRENT, _MCL_FUTURE = 1, 2
+
+
+def enter_realtime(priority: int = DEFAULT_PRIORITY) -> dict[str, str]:
+    """Ask for SCHED_FIFO at ``priority`` (0: don't) and locked memory; what was granted."""
+    if not 0 <= priority <= 99:
+        raise ConfigError(f"a SCHED_FIFO priority is 1..99 (0: don't ask), got {priority}")
+    granted = {"scheduling": "ordinary (not asked)", "memory": "pageable"}
+    if priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            granted["scheduling"] = f"SCHED_FIFO {priority}"
+        except (OSError, AttributeError) as exc:  # no permission, or not Linux
+            granted["scheduling"] = f"ordinary (SCHED_FIFO refused: {_reason(exc)})"
+    libc_name = ctypes.util.find_library("c")
+    if libc_name is not None:
+        libc = ctypes.CDLL(libc_name, use_errno=True)
+        if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
+            granted["memory"] = "locked (mlockall)"
+        else:
+            granted["memory"] = f"pageable (mlockall refused: {os.strerror(ctypes.get_errno())})"
+    return granted
+
+
+def _reason(exc: BaseException) -> str:
+    return exc.strerror if isinstance(exc, OSError) and exc.strerror else type(exc).__name__
