@@ -85,6 +85,7 @@ class RunnerResult:
     interrupted: bool  # SIGINT or SIGTERM stopped it
     started_ns: int
     ended_ns: int
+    stopped_ns: int | None  # run time of the event that stopped it (no event handled later)
     frames: int  # every frame this process received: own echoes and the other side's
     sent: int
     logged: int  # sent frames logged with their echo's rx time
@@ -180,6 +181,7 @@ class RealTimeRunner:
         self._pending: dict[int, deque[tuple[int, str, bytes]]] = {}
         self._wire = transmission_table(rig.bitrate)
         self._stop: str | None = None
+        self._stopped_ns: int | None = None
         self._remote_lost = False
         self._interrupted = False
         self._last_remote: int | None = None
@@ -188,12 +190,16 @@ class RealTimeRunner:
         self.error_frames = self.bus_busy_ns = 0
 
     # --- for the ports and the process around the runner ---------------------------------
-    def request_stop(self, reason: str, *, interrupted: bool = False) -> None:
+    def request_stop(self, reason: str, *, interrupted: bool = False,
+                     at_ns: int | None = None) -> None:
         """End the run at the next wake-up (within MAX_IDLE_NS); the first reason is kept.
-        ``interrupted``: a signal asked for it."""
+        ``interrupted``: a signal asked for it. ``at_ns``: when the run stopped in run time
+        (default: the event being handled, as a node's request comes from it); events after
+        it are not handled, which a re-simulation of the log needs to know."""
         if self._stop is None:
             self._stop = reason
             self._interrupted = interrupted
+            self._stopped_ns = self.event_ns if at_ns is None else at_ns
 
     def send(self, frame: Frame, sender: str) -> None:
         # when the runner last read the clock: the wake-up (or the end of the timers) whose
@@ -228,6 +234,7 @@ class RealTimeRunner:
         next_housekeeping = now + HOUSEKEEPING_NS
         idle = 0
         woke_idle = True
+        early: deque[tuple[int, Frame]] = deque()  # (rx, frame) taken before a due timer
         failed = True
         try:
             while self._stop is None:
@@ -242,6 +249,14 @@ class RealTimeRunner:
                         for release, held in stage.due(now if due is None else due - 1):
                             self._arrive(held, release, now, deliver=True)
                             worked = True
+                    elif due is not None:
+                        # frames the bus received before the timer's due time go first, in
+                        # that order, however late this wake-up: the log then re-simulates
+                        self._take_waiting(early)
+                        while early and early[0][0] < due:
+                            rx, frame = early.popleft()
+                            self._arrive(frame, rx, now, deliver=True)
+                            worked = True
                     if due is None or self._stop is not None:
                         break
                     _, _, node, tag = heapq.heappop(timers)
@@ -249,10 +264,13 @@ class RealTimeRunner:
                     self.event_ns = due
                     node.on_timer(tag, due)  # the due time: periodic timers keep their grid
                     worked = True
+                while early and self._stop is None:  # taken with the timers, due after them
+                    rx, frame = early.popleft()
+                    self._arrive(frame, rx, now, deliver=True)
                 if tick is not None and woke_idle:  # all that was due ran: follow the clock
                     self._stopped_by(tick(now))
                 if end_ns is not None and now >= end_ns:
-                    self.request_stop("ran its duration")
+                    self.request_stop("ran its duration", at_ns=now)
                 self._check_remote(now)
                 if self._stop is not None:
                     break
@@ -294,7 +312,8 @@ class RealTimeRunner:
         return RunnerResult(
             stop_reason=self._stop or "stopped", remote_lost=self._remote_lost,
             interrupted=self._interrupted,
-            started_ns=self._started, ended_ns=ended, frames=self.frames, sent=self.sent,
+            started_ns=self._started, ended_ns=ended, stopped_ns=self._stopped_ns,
+            frames=self.frames, sent=self.sent,
             logged=self.logged, unconfirmed=unconfirmed, foreign=self.foreign,
             error_frames=self.error_frames, bus_busy_ns=self.bus_busy_ns,
             pacing=self.pacing.summary(wall, wall - idle),
@@ -314,7 +333,7 @@ class RealTimeRunner:
 
     def _stopped_by(self, reason: str | None) -> None:
         if reason is not None:
-            self.request_stop(reason)
+            self.request_stop(reason, at_ns=self.clock_ns)
 
     def _housekeeping(self) -> None:
         if self.log is not None:
@@ -328,11 +347,13 @@ class RealTimeRunner:
             if now - self._started > self._startup_ns:
                 self._remote_lost = True
                 self.request_stop(f"never heard from {self.remote} in "
-                                  f"{self._startup_ns * 1e-9:g} s: is it running on this bus?")
+                                  f"{self._startup_ns * 1e-9:g} s: is it running on this bus?",
+                                  at_ns=now)
         elif now - self._last_remote > self._silence_ns:
             self._remote_lost = True
             self.request_stop(f"{self.remote} went silent: no frame from it for "
-                              f"{(now - self._last_remote) * 1e-9:.2f} s (it stopped or died)")
+                              f"{(now - self._last_remote) * 1e-9:.2f} s (it stopped or died)",
+                              at_ns=now)
 
     # --- frames ---------------------------------------------------------------------------
     def _on_received(self, received: Received, now: int, *, deliver: bool) -> None:
@@ -345,6 +366,14 @@ class RealTimeRunner:
             self._stage.hold(frame.can_id, rx, frame, always=True)
             return
         self._arrive(frame, rx, now, deliver=deliver)
+
+    def _take_waiting(self, into: deque[tuple[int, Frame]]) -> None:
+        """Append (rx, frame) of every frame waiting on the bus to ``into``, oldest first."""
+        for frame, timestamp_s, error in self._io.take():
+            if error:
+                self.error_frames += 1
+            else:
+                into.append((self.clock.from_timestamp(timestamp_s), frame))
 
     def _drain(self, now: int) -> None:
         """Take in every frame the bus holds already (some may be older than those due)."""
@@ -430,7 +459,8 @@ def stop_on_signals(runner: RealTimeRunner) -> Iterator[None]:
         return
 
     def handler(signum: int, _frame: object) -> None:
-        runner.request_stop(f"stopped by {signal.Signals(signum).name}", interrupted=True)
+        runner.request_stop(f"stopped by {signal.Signals(signum).name}", interrupted=True,
+                            at_ns=runner.clock_ns)
 
     old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:

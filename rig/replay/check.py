@@ -27,6 +27,7 @@ recorded tx times behind the re-simulated ones is reported, not judged.
 from __future__ import annotations
 
 import heapq
+import json
 import os
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
@@ -225,6 +226,31 @@ def _first_missing(recorded: list[TimedFrame], produced: list[TimedFrame]
     return first, missing, len(produced) - (len(recorded) - missing)
 
 
+def runner_stopped_ns(path: PathLike, node_name: str) -> int | None:
+    """When the real-time runner that ran ``node_name`` stopped handling events (run ns, on
+    the log's clock), from the log's summary; None when the log does not say."""
+    from rig.logs.reader import read_metadata
+
+    meta = read_metadata(path)
+    side = "drive" if node_name in _PLANT_SIDE_NODES else "control"
+    # a merged log keeps each side's records as "<side>.<name>", its times shifted onto the
+    # earliest side's epoch; a side's own or a one-process log has its own "summary"
+    for prefix, key in ((f"{side}.", "runner"), ("", "runner"), ("", "realtime")):
+        text = meta.get(f"{prefix}summary", {}).get(key)
+        try:
+            value = json.loads(text).get("stopped_ns") if text else None
+        except (ValueError, AttributeError):
+            value = None
+        if isinstance(value, int):
+            epoch = meta.get(f"{prefix}config", {}).get("clock.epoch_monotonic_ns", "0")
+            base = meta.get("config", {}).get("clock.epoch_monotonic_ns", "0")
+            return value + int(epoch or 0) - int(base or 0)
+    return None
+
+
+_PLANT_SIDE_NODES = frozenset({"drive", "encoder_lower", "encoder_upper"})
+
+
 def check_node(path: PathLike, node: Node, *, wall_clock: bool) -> CheckReport:
     """Re-simulate ``node`` (freshly built, not attached) on the log at ``path``, whose run
     was paced by the wall clock or not (:attr:`LoggedConfig.wall_clock`).
@@ -242,10 +268,13 @@ def check_node(path: PathLike, node: Node, *, wall_clock: bool) -> CheckReport:
         # frame, which it sends as it starts
         start = min((tf.tx_ns for tf in frames if tf.sender == node.name), default=None)
     port, recorded, fed, last_rx, longest = rerun_node(node, frames, path, start)
-    # A wall-clock run's nodes stop when its runner does (the other side's end, say): the
-    # node's own last frame marks it.
+    # A wall-clock run's nodes stop when its runner does (the other side's end, say): at the
+    # event that stopped it, as its summary says (older logs: the node's own last frame).
     end = (max((tf.tx_ns for tf in recorded), default=last_rx) if wall_clock
            else _end_of_log(path, last_rx))
+    stopped = runner_stopped_ns(path, node.name) if wall_clock else None
+    if stopped is not None:
+        end = min(end, stopped)
     port.fire_timers(node, end)
     port.now = max(port.now, end)
     node.stop(port.now)

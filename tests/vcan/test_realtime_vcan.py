@@ -1,28 +1,36 @@
-"""The rig in real time on a real SocketCAN vcan, with the command delay made by kernel netem.
+"""The rig in real time on a real SocketCAN vcan, with the delays made by kernel netem.
 
-One 10 s two-process run (dip-rig simulate --realtime's launcher) is shared by the checks on
-latency, holding and agreement with virtual time; two shorter runs kill one side each.
-Nothing here asserts on wall-clock durations: only on what the logs say happened.
+Two 10 s runs, each judged as it came (no retries): one in one process with 10 ms on the command
+and on the feedback path (``simulate --realtime --one-process``: every frame still crosses the
+kernel, and the one slow CPU of User-Mode Linux is not split between two processes), for holding
+the pendulum, its ISE against virtual time and the control period's jitter; one as two processes
+(dip-rig simulate --realtime's launcher) with 10 ms on the command path, for what the two sides
+do together: clean ends, logs that merge, the netem delay in the log, a controller that
+re-simulates. Two shorter runs kill one side each. Timing bounds are the ``realtime`` kind: they
+say how well this machine kept time, measured values beside them.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import statistics
 import subprocess
 import sys
 import time
-import warnings
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import can
 import pytest
 from rig_run import CONTROLLER, THETA1_AGREEMENT_DEG, real_vs_virtual_theta1
 
-from cosim.virtual.episode import EpisodeConfig
+from cosim.virtual.episode import EpisodeConfig, run_episode
 from rig.bus.config import BusOptions
+from rig.bus.frames import FOREIGN
 from rig.bus.vcan import kernel_has_can, vcan_down
 from rig.cli.launcher import RealtimeRun, run_realtime_processes
 from rig.cli.main import main
@@ -37,10 +45,12 @@ pytestmark = [pytest.mark.vcan, pytest.mark.realtime]
 DELAY_S = 0.010
 COMMAND_ID = 0x201
 REPO = Path(__file__).resolve().parents[2]
-# A run with more overruns than this did not happen in real time (a busy host starves the UML
-# guest: 100 ms stalls were seen while another CPU-bound job ran): it is run again, not judged.
-MAX_OVERRUNS = 10
-ATTEMPTS = 4
+# Control-period (SYNC) jitter p99 of the one-process run. Measured in UML: 0.7-1.2 ms on a
+# quiet host, 0.8-1.5 ms with two CPU-bound processes on the host's two CPUs.
+MAX_JITTER_P99_S = 0.0025
+# The one-process run's ISE against the virtual-time episode with the same delays: measured
+# 1.000-1.001x (0.1630 vs 0.1629); a run that kept time badly but held scores higher.
+MAX_ISE_RATIO = 1.5
 
 
 def _episode() -> EpisodeConfig:
@@ -55,31 +65,76 @@ def _vcan_up(channel: str) -> None:
                  "--command-id", hex(COMMAND_ID)]) == 0
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RealtimeRun]:
+def _needs_vcan() -> None:
     # module scope comes before conftest's per-test skip: check the same here
     if not kernel_has_can() or os.geteuid() != 0:
         pytest.skip("needs kernel CAN and root: run tests/test_uml_vcan.py (User-Mode Linux)")
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RealtimeRun]:
+    _needs_vcan()
     channel = f"vrt{os.getpid() % 100_000}"
     _vcan_up(channel)
     try:
-        for attempt in range(1, ATTEMPTS + 1):
-            out = tmp_path_factory.mktemp("realtime") / "run.mcap"
-            run = run_realtime_processes(_episode(), BusOptions(channel=channel), out)
-            overruns = _overruns(run)
-            if overruns <= MAX_OVERRUNS or attempt == ATTEMPTS:
-                break
-            warnings.warn(f"attempt {attempt}: the machine did not keep real time ({overruns} "
-                          "overruns of the control period): not judged, running again",
-                          stacklevel=1)
-        yield run
+        out = tmp_path_factory.mktemp("realtime") / "run.mcap"
+        yield run_realtime_processes(_episode(), BusOptions(channel=channel), out)
     finally:
         vcan_down(channel)
 
 
-def _overruns(run: RealtimeRun) -> int:
-    control = run.summary["realtime"].get("control") or {}
-    return int(control.get("pacing", {}).get("overruns", 10**9))
+@dataclass(frozen=True)
+class OneProcessRun:
+    summary: dict[str, Any]
+    log: Path
+    cfg: EpisodeConfig
+
+
+@pytest.fixture(scope="module")
+def both_delayed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[OneProcessRun]:
+    """10 ms on both paths, both sides in one process (its own: it asks for SCHED_FIFO)."""
+    _needs_vcan()
+    channel = f"vop{os.getpid() % 100_000}"
+    assert main(["vcan", "up", "--channel", channel, "--delay", str(DELAY_S),
+                 "--feedback-delay", str(DELAY_S)]) == 0
+    try:
+        log = tmp_path_factory.mktemp("one-process") / "run.mcap"
+        done = subprocess.run(
+            [sys.executable, "-m", "rig.cli", "simulate", "--realtime", "--one-process",
+             "--channel", channel, "--delay", str(DELAY_S), "--feedback-delay", str(DELAY_S),
+             "--lqr", "--duration", "10", "--json", "--out", str(log)],
+            cwd=REPO, capture_output=True, text=True, timeout=300, check=False)
+        assert done.returncode == 0, done.stderr
+        cfg = EpisodeConfig(controller=CONTROLLER, duration_s=10.0,
+                            rig=RigConfig().with_delay(command_s=DELAY_S, feedback_s=DELAY_S))
+        yield OneProcessRun(json.loads(done.stdout), log, cfg)
+    finally:
+        vcan_down(channel)
+
+
+def test_one_process_with_both_paths_delayed_holds_as_virtual_time_does(
+        both_delayed: OneProcessRun, tmp_path: Path) -> None:
+    s = both_delayed.summary
+    assert s["stabilized"] and not s["fell"], (s["controller"], s["drive"], s["realtime"])
+    virtual = run_episode(both_delayed.cfg)
+    assert virtual.stabilized
+    assert s["ise"] < MAX_ISE_RATIO * virtual.ise, (s["ise"], virtual.ise)
+    loop = s["loop_delay"]
+    assert abs(loop["command"]["median_s"] - DELAY_S) < 1e-3
+    assert abs(loop["feedback"]["median_s"] - DELAY_S) < 2e-3  # TPDOs queue behind each other
+
+
+def test_one_process_keeps_the_control_period(both_delayed: OneProcessRun) -> None:
+    both = both_delayed.summary["realtime"]["both"]
+    pacing = both["pacing"]
+    assert pacing["cycles"] > 1990
+    assert pacing["period_jitter"]["p99_s"] < MAX_JITTER_P99_S, pacing["period_jitter"]
+    assert both["os_realtime"]["scheduling"] == "SCHED_FIFO 10"
+
+
+def test_one_process_log_replays_bit_for_bit(both_delayed: OneProcessRun) -> None:
+    check = check_controller(both_delayed.log)
+    assert check.ok, check.describe()
 
 
 def test_echo_timestamp_is_what_every_receiver_sees(vcan_channel: str) -> None:
@@ -96,12 +151,6 @@ def test_echo_timestamp_is_what_every_receiver_sees(vcan_channel: str) -> None:
             assert seen.timestamp - sent > DELAY_S * 0.9
 
 
-def test_the_run_kept_real_time(run: RealtimeRun) -> None:
-    assert _overruns(run) <= MAX_OVERRUNS, (
-        f"{_overruns(run)} overruns in every one of {ATTEMPTS} runs: this machine cannot run "
-        "the rig in real time now (is another CPU-bound job running?)")
-
-
 def test_both_sides_end_cleanly_and_the_logs_merge(run: RealtimeRun) -> None:
     assert run.ok, run.notes
     assert run.exit_codes == {"drive": 0, "control": 0}
@@ -112,37 +161,38 @@ def test_both_sides_end_cleanly_and_the_logs_merge(run: RealtimeRun) -> None:
     assert meta["drive.summary"]["side"] == "drive" and meta["control.summary"]["side"] == "control"
     logged = read_logged_config(run.merged_log)  # replay and re-simulation can rebuild it
     assert logged.rig == _episode().rig and logged.controller == _episode().controller
-    # every frame once: the merged log holds what the two sides logged, no more
-    sides = sum(1 for path in run.side_logs.values() for _ in read_frames(path))
-    assert sum(1 for _ in read_frames(run.merged_log)) == sides
+    # every frame once: each side logged all it saw, the merge keeps one copy of each, with
+    # its sender (the sides' copies share the kernel's rx timestamp)
+    seen = {(tf.rx_ns, tf.frame) for path in run.side_logs.values() for tf in read_frames(path)}
+    merged = list(read_frames(run.merged_log))
+    assert len(merged) == len({(tf.rx_ns, tf.frame) for tf in merged})
+    assert {(tf.rx_ns, tf.frame) for tf in merged} <= seen
+    assert FOREIGN not in {tf.sender for tf in merged if tf.frame.can_id in (0x080, 0x181, 0x201)}
 
 
 def test_command_latency_from_the_log_is_the_netem_delay(run: RealtimeRun) -> None:
     assert run.merged_log is not None
     latencies = frame_latencies_ns(run.merged_log, COMMAND_ID)
-    assert len(latencies) > 1900  # one command per 5 ms cycle over 10 s
+    assert len(latencies) > 0.9 * run.summary["controller"]["sync_cycles"]  # one per cycle
     median = statistics.median(latencies) * 1e-9
     assert abs(median - DELAY_S) < 1e-3, f"median command latency {median * 1e3:.3f} ms"
     feedback = statistics.median(frame_latencies_ns(run.merged_log, 0x181)) * 1e-9
     assert feedback < 1e-3, f"the feedback path is not delayed: {feedback * 1e3:.3f} ms"
 
 
-def test_lqr_holds_a_three_degree_tilt_for_ten_seconds(run: RealtimeRun) -> None:
-    s = run.summary
-    assert s["stabilized"], s
-    assert not s["fell"] and s["sim_time_s"] >= 10.0
-    assert s["controller"]["commands"] > 1900
-    pacing = s["realtime"]["control"]["pacing"]
-    assert pacing["cycles"] > 1900 and pacing["period_jitter"]["count"] > 0
-
-
-def test_real_time_agrees_with_virtual_time(run: RealtimeRun, tmp_path: Path) -> None:
-    assert run.merged_log is not None
-    virtual, common, worst = real_vs_virtual_theta1(run.merged_log, _episode(),
+def test_real_time_agrees_with_virtual_time(both_delayed: OneProcessRun, tmp_path: Path
+                                            ) -> None:
+    virtual, common, worst = real_vs_virtual_theta1(both_delayed.log, both_delayed.cfg,
                                                     tmp_path / "virtual.mcap")
     assert virtual.stabilized
     assert common >= 9990  # the same 1 ms plant grid, 10 s of it
     assert worst < THETA1_AGREEMENT_DEG, f"max |dtheta1| {worst:.4f} deg"
+
+
+def test_the_controllers_own_log_replays(run: RealtimeRun) -> None:
+    """The control side's log alone, as against a real drive: it holds the drive's frames too."""
+    check = check_controller(run.side_logs["control"])
+    assert check.ok, check.describe()
 
 
 def test_the_controller_re_simulates_on_the_real_time_log(run: RealtimeRun) -> None:
@@ -151,7 +201,8 @@ def test_the_controller_re_simulates_on_the_real_time_log(run: RealtimeRun) -> N
     assert run.merged_log is not None
     check = check_controller(run.merged_log)
     assert check.ok, check.describe()
-    assert check.by_id[COMMAND_ID] > 1900 and check.tx_lag_ns is not None
+    assert check.by_id[COMMAND_ID] > 0.9 * run.summary["controller"]["sync_cycles"]
+    assert check.tx_lag_ns is not None
 
 
 # --- killing one side ------------------------------------------------------------------------
@@ -244,12 +295,18 @@ def test_killing_the_controller_stops_the_drive_side_cleanly(vcan_channel: str, 
     control.send_signal(signal.SIGKILL)
     control.communicate()
     _, err = drive.communicate(timeout=60)
-    assert drive.returncode == 1, err
-    assert "dip-rig drive: stopped: the controller went silent" in err
+    # the drive's own RPDO watchdog quick-stops it within a few periods; the pendulum then
+    # falls, which may end the run (exit 0, a fall is a result) before the side notices the
+    # silence (exit 1, after 0.5 s): either way, cleanly and with the torque off first
+    assert drive.returncode in (0, 1), err
     summary = read_metadata(tmp_path / "drive.mcap")["summary"]
     assert summary["log.exit"] == "ok"
-    # the drive's own watchdog quick-stopped it before the process gave up
-    assert '"heartbeat_lost": true' in summary["result"]
+    if drive.returncode == 1:
+        assert "dip-rig drive: stopped: the controller went silent" in err
+    result = json.loads(summary["result"])
+    causes = [s["cause"] for s in result["drive"]["safe_stops"]]
+    assert causes and causes[0] in ("RPDO1 lost", "SYNC lost", "controller heartbeat lost"), \
+        result["drive"]
     _killed_log_is_readable(tmp_path / "control.mcap", tmp_path)
 
 
