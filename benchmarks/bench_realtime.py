@@ -4,12 +4,14 @@ Needs kernel CAN and root; on a machine without (like CI), run it inside User-Mo
 
     tests/uml/run_in_uml.sh -t 300 -- .venv/bin/python benchmarks/bench_realtime.py
 
-One run on one vcan (netem 10 ms on the command path, 0x201, as in tests/vcan):
+One vcan, netem 10 ms on the command path (0x201) and on the feedback path (the TPDOs):
 
 1. the baseline: python-can's ``send_periodic`` sends SYNC every 5 ms for the same time, once
    with its thread-based task (a software timer in Python, like the rig's) and once with the
    kernel's broadcast manager (BCM, no Python in the loop) where can-bcm loads;
-2. the rig: ``dip-rig simulate --realtime``'s two processes, LQR, 3 degree tilt.
+2. the rig: ``dip-rig simulate --realtime``'s two processes, LQR, 3 degree tilt;
+3. the rig in one process (``--one-process``), last, as this process then asks for
+   SCHED_FIFO and locked memory as the rig's sides do.
 
 Jitter is measured the same way for all: |interval - 5 ms| between the kernel receive
 timestamps of consecutive SYNC frames at another socket (for the rig, the rx times in its
@@ -87,25 +89,39 @@ class RigNumbers:
     held: bool
     jitter: LatencyStats  # SYNC intervals at the receivers
     pacing: dict[str, Any]  # the control side's own report
-    drive_load: float
+    drive_load: float | None  # the drive side's own load (None: one process)
     command: LatencyStats
     feedback: LatencyStats
 
 
-def rig_run(channel: str, duration_s: float, delay_s: float) -> RigNumbers:
+def rig_run(channel: str, duration_s: float, delay_s: float, *, one_process: bool = False
+            ) -> RigNumbers:
+    from cosim.realtime.episode import run_realtime_episode
+    from rig.realtime.priority import DEFAULT_PRIORITY
+
     gains = lqr_gains(LinearModel.upright())
     cfg = EpisodeConfig(controller=ControllerConfig(gains=tuple(gains.as_list())),
-                        rig=RigConfig().with_delay(command_s=delay_s), duration_s=duration_s)
+                        rig=RigConfig().with_delay(command_s=delay_s, feedback_s=delay_s),
+                        duration_s=duration_s)
     with tempfile.TemporaryDirectory() as tmp:
-        run = run_realtime_processes(cfg, BusOptions(channel=channel), Path(tmp) / "bench.mcap")
-        if run.merged_log is None:
-            raise SystemExit(f"the rig run failed: {run.notes}")
-        frames = list(read_frames(run.merged_log))
+        log = Path(tmp) / "bench.mcap"
+        if one_process:
+            result, runner = run_realtime_episode(cfg, BusOptions(channel=channel),
+                                                  log_path=log, rt_priority=DEFAULT_PRIORITY)
+            held, pacing, drive_load = result.stabilized, runner.pacing, None
+        else:
+            run = run_realtime_processes(cfg, BusOptions(channel=channel), log)
+            if run.merged_log is None:
+                raise SystemExit(f"the rig run failed: {run.notes}")
+            rt = run.summary["realtime"]
+            held, pacing = run.summary["stabilized"], rt["control"]["pacing"]
+            drive_load = rt["drive"]["pacing"]["load"]
+            log = run.merged_log
+        frames = list(read_frames(log))
     sync_rx = [tf.rx_ns for tf in frames if tf.frame.can_id == SYNC]
-    rt = run.summary["realtime"]
     return RigNumbers(
-        held=run.summary["stabilized"], jitter=_jitter(sync_rx, round(PERIOD_S * 1e9)),
-        pacing=rt["control"]["pacing"], drive_load=rt["drive"]["pacing"]["load"],
+        held=held, jitter=_jitter(sync_rx, round(PERIOD_S * 1e9)),
+        pacing=pacing, drive_load=drive_load,
         command=LatencyStats.of([tf.rx_ns - tf.tx_ns for tf in frames
                                  if tf.frame.can_id == COMMAND]),
         feedback=LatencyStats.of([tf.rx_ns - tf.tx_ns for tf in frames
@@ -127,29 +143,35 @@ def main() -> None:
         sys.exit("no kernel CAN here: run it in User-Mode Linux, "
                  "tests/uml/run_in_uml.sh -t 300 -- .venv/bin/python benchmarks/bench_realtime.py")
     bcm = _load_bcm()
-    vcan_up(args.channel, command_delay_s=args.delay, command_ids=(COMMAND,))
+    vcan_up(args.channel, command_delay_s=args.delay, feedback_delay_s=args.delay)
     try:
         thread = send_periodic_jitter(args.channel, args.duration, kernel=False)
         kernel = send_periodic_jitter(args.channel, args.duration, kernel=True) if bcm else None
         rig = rig_run(args.channel, args.duration, args.delay)
+        one = rig_run(args.channel, args.duration, args.delay, one_process=True)
     finally:
         vcan_down(args.channel)
-    pacing, late = rig.realtime.pacing, rig.realtime.pacing["lateness"]
-    print(f"vcan {args.channel}, netem {args.delay * 1e3:g} ms on 0x201, {args.duration:g} s "
-          f"each; rig held the pendulum: {rig.held}")
+    print(f"vcan {args.channel}, netem {args.delay * 1e3:g} ms on the command and the feedback "
+          f"path, {args.duration:g} s each; held the pendulum: two processes {rig.held}, one "
+          f"process {one.held}")
     print(f"\nSYNC period jitter |interval - {PERIOD_S * 1e3:g} ms| between kernel rx "
           f"timestamps (ms){'p50':>9s} {'p99':>8s} {'max':>8s}")
-    _row("dip-rig controller (two processes, plant too)", rig.jitter,
-         f"overruns {pacing['overruns']}, timer lateness p99 {late['p99_s'] * 1e3:.3f} ms, "
-         f"load control {pacing['load'] * 100:.0f} % drive {rig.drive_load * 100:.0f} %")
+    for name, numbers in (("dip-rig, two processes (plant too)", rig),
+                          ("dip-rig, one process (plant too)", one)):
+        pacing, late = numbers.pacing, numbers.pacing["lateness"]
+        load = f"load {pacing['load'] * 100:.0f} %" + (
+            f" (drive {numbers.drive_load * 100:.0f} %)" if numbers.drive_load is not None else "")
+        _row(name, numbers.jitter, f"overruns {pacing['overruns']}, timer lateness p99 "
+                                   f"{late['p99_s'] * 1e3:.3f} ms, {load}")
     _row("python-can send_periodic, thread task", thread, "baseline: a Python timer")
     if kernel is not None:
         _row("python-can send_periodic, kernel BCM", kernel, "baseline: no Python in the loop")
     else:
         print("python-can send_periodic, kernel BCM: can-bcm module not available")
     print(f"\ntransport delay from the rig's log, rx - tx (ms){'p50':>7s} {'p99':>8s} {'max':>8s}")
-    _row(f"command 0x201 (configured {args.delay * 1e3:g} ms, netem)", rig.command)
-    _row("feedback TPDOs (configured 0 ms)", rig.feedback)
+    for name, numbers in (("two processes", rig), ("one process", one)):
+        _row(f"{name}: command 0x201 (netem {args.delay * 1e3:g} ms)", numbers.command)
+        _row(f"{name}: feedback TPDOs (netem {args.delay * 1e3:g} ms)", numbers.feedback)
 
 
 if __name__ == "__main__":

@@ -20,8 +20,9 @@ from typing import Any
 from cosim.plant.fmu_plant import Plant
 from cosim.plant.stepper import PlantStepper, StepObserver
 from cosim.virtual.bus import VirtualCanBus
+from rig.bus.delivery import Delivery
 from rig.bus.frames import Frame
-from rig.bus.node import EXTENDED, Node
+from rig.bus.node import Node
 from rig.logs.events import EventLog
 from rig.logs.writer import RunLogWriter
 from rig.rig_config import RigConfig
@@ -83,8 +84,7 @@ class VirtualTimeMaster:
         self.bus = VirtualCanBus(rig, self.schedule)
         self.bus.deliver = self._deliver
         self._nodes: list[Node] = []
-        # per acceptance key (rig.bus.node.frame_key): (name, deliver) of each node accepting it
-        self._subscribers: dict[int, list[tuple[str, Callable[[Frame, int], None]]]] = {}
+        self._delivery = Delivery(())  # rig.bus.delivery: the one rule of both clocks
         self._step = rig.plant_step_ns
         self._stepper = PlantStepper(plant, self._step, log=log, observer=observer)
         # Steps the FMU to exactly t_ns: whole grid steps, then the part step to t_ns.
@@ -96,8 +96,7 @@ class VirtualTimeMaster:
         for node in nodes:
             node.attach(_Port(self, node))
             self._nodes.append(node)
-            for can_id in node.accepts:
-                self._subscribers.setdefault(can_id, []).append((node.name, node.deliver))
+        self._delivery = Delivery(self._nodes)
 
     def event(self, source: str, kind: str, fields: Mapping[str, object]) -> None:
         """Log an event of a node or layer at the current time (no-op without a log)."""
@@ -125,10 +124,7 @@ class VirtualTimeMaster:
     def _deliver(self, frame: Frame, sender: str, tx_ns: int, rx_ns: int) -> None:
         if self.log is not None:
             self.log.frame(frame, tx_ns, rx_ns, sender)
-        key = frame.can_id | EXTENDED if frame.is_extended else frame.can_id
-        for name, deliver in self._subscribers.get(key, ()):
-            if name != sender:
-                deliver(frame, rx_ns)
+        self._delivery.deliver(frame, sender, rx_ns)
 
     def run(self, end_ns: int) -> RunStats:
         """Run until ``end_ns`` (or until the stop check says so); returns the stats."""

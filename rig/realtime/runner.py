@@ -51,9 +51,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from rig.bus.delay_stage import DelayStage
+from rig.bus.delivery import Delivery
 from rig.bus.frame_io import Received, frame_io
 from rig.bus.frames import FOREIGN, Frame
-from rig.bus.node import EXTENDED, Node
+from rig.bus.node import Node
 from rig.bus.wire_timing import transmission_table
 from rig.errors import ConfigError
 from rig.logs.events import EventLog
@@ -170,12 +171,9 @@ class RealTimeRunner:
         self.event_ns = 0  # run time of the event being handled
         self.clock_ns = 0  # the run clock as last read, ns
         self._nodes = list(nodes)
-        subscribers: dict[int, list[Node]] = {}
         for node in self._nodes:
             node.attach(_Port(self, node))
-            for can_id in node.accepts:
-                subscribers.setdefault(can_id, []).append(node)
-        self._subscribers = {cid: tuple(nodes) for cid, nodes in subscribers.items()}
+        self._delivery = Delivery(self._nodes)  # rig.bus.delivery: the one rule of both clocks
         self._timers: list[tuple[int, int, Node, str]] = []
         self._seq = 0
         self._pending: dict[int, deque[tuple[int, str, bytes]]] = {}
@@ -261,6 +259,12 @@ class RealTimeRunner:
                         break
                     _, _, node, tag = heapq.heappop(timers)
                     self.pacing.fired(tag, due, now)
+                    if (now - due >= self.pacing.period_ns and tag == self.pacing.period_tag
+                            and self.events is not None):  # a missed deadline says so in the log
+                        self.events.event(due, "runner", "overrun", {
+                            "timer": tag, "late_ms": (now - due) / 1e6,
+                            "detail": f"{tag} timer {(now - due) / 1e6:.2f} ms late",
+                            "periods": (now - due) / self.pacing.period_ns})
                     self.event_ns = due
                     node.on_timer(tag, due)  # the due time: periodic timers keep their grid
                     worked = True
@@ -400,13 +404,9 @@ class RealTimeRunner:
             self.logged += 1
         if not deliver:
             return
-        key = frame.can_id | EXTENDED if frame.is_extended else frame.can_id
-        subscribers = self._subscribers.get(key)
-        if subscribers:
-            self.event_ns = rx
-            for node in subscribers:
-                if node.name != sender:
-                    node.deliver(frame, rx)
+        if self._delivery.receivers(frame):
+            self.event_ns = rx  # the handlers act as of the frame's rx time
+            self._delivery.deliver(frame, sender, rx)
 
     def _own_echo(self, frame: Frame) -> tuple[int, str] | None:
         """(tx_ns, sender) when ``frame`` is the echo of one sent here, else None."""

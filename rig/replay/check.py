@@ -32,8 +32,9 @@ import os
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
 
+from rig.bus.delivery import Delivery
 from rig.bus.frames import Frame, TimedFrame
-from rig.bus.node import Node, frame_key
+from rig.bus.node import Node
 from rig.canopen.protocol import CobId
 from rig.errors import ConfigError, LogFormatError
 from rig.logs.reader import read_frames, read_metadata
@@ -179,7 +180,7 @@ def rerun_node(node: Node, frames: Iterable[TimedFrame], path: PathLike = "",
     recorded: list[TimedFrame] = []
     fed = last_rx = longest = 0
     started = False
-    accepts, name = node.accepts, node.name
+    delivery, name = Delivery([node]), node.name  # rig.bus.delivery, as the runners
     for tf in frames:
         if tf.rx_ns < last_rx:
             raise LogFormatError(f"{os.fspath(path)}: frames are not in rx order ({tf.rx_ns} ns "
@@ -196,10 +197,10 @@ def rerun_node(node: Node, frames: Iterable[TimedFrame], path: PathLike = "",
             started = True
         if tf.sender == name:
             recorded.append(tf)
-        elif frame_key(tf.frame) in accepts:
+        elif delivery.receivers(tf.frame):
             port.fire_timers(node, tf.rx_ns)
             port.now = tf.rx_ns
-            node.deliver(tf.frame, tf.rx_ns)
+            delivery.deliver(tf.frame, tf.sender, tf.rx_ns)
             fed += 1
     if not started:
         raise LogFormatError(f"{os.fspath(path)} holds no frames")

@@ -364,3 +364,39 @@ def test_vcan_up_without_kernel_can_says_what_to_do(capsys: pytest.CaptureFixtur
         pytest.skip("this kernel has CAN")
     assert main(["vcan", "up", "--delay", "0.01"]) == 3  # BusError: a runtime error
     assert "no CAN support; run the tests through tests/uml" in capsys.readouterr().err
+
+
+class _SlowTicker(Node):
+    """A 5 ms periodic timer whose third firing takes 12 ms: two and more periods late."""
+
+    name = "ticker"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.fired = 0
+
+    def start(self, now_ns: int) -> None:
+        self.port.arm_timer(now_ns + 5 * MS, "sync")
+
+    def on_timer(self, tag: str, now_ns: int) -> None:
+        self.fired += 1
+        if self.fired == 3:
+            time.sleep(0.012)
+        self.port.arm_timer(now_ns + 5 * MS, "sync")
+
+
+@pytest.mark.realtime
+def test_an_overrun_is_an_event_in_the_log(tmp_path: Path) -> None:
+    log_path = tmp_path / "overrun.mcap"
+    bus = _virtual(delay_stage=False)
+    with open_bus(bus) as can_bus, RunLogWriter(log_path) as log:
+        clock = RunClock()
+        runner = RealTimeRunner(can_bus, [_SlowTicker()], rig=RigConfig(), clock=clock,
+                                log=log, period_tag="sync")
+        result = runner.run(clock.now_ns() + 100 * MS)
+    assert result.pacing["overruns"] >= 1  # the firing after the slow one: >= 7 ms late
+    events = [m for _, m in read_topic(log_path, "/events") if m["kind"] == "overrun"]
+    assert len(events) == result.pacing["overruns"]
+    assert all(e["source"] == "runner" and e["late_ms"] >= 5.0 for e in events)
+    lines = [m["message"] for _, m in read_topic(log_path, "/log")]
+    assert any("overrun" in line and "ms late" in line for line in lines)

@@ -1,0 +1,48 @@
+"""Who gets a frame: the one delivery rule of both clocks.
+
+A frame goes to every node whose acceptance filter (``Node.accepts``) holds its key
+(:func:`rig.bus.node.frame_key`: 11-bit and 29-bit identifiers never match each other),
+except the node that sent it, as on a bus, through ``Node.deliver`` (which refuses what the
+node cannot decode). The virtual-time master (cosim.virtual.master) and the real-time runner
+(rig.realtime.runner) both deliver through :class:`Delivery`; neither has a rule of its own.
+
+Call sequence: ``Delivery(nodes)`` once the nodes are known -> ``deliver(frame, sender,
+rx_ns)`` per frame.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from rig.bus.frames import Frame
+from rig.bus.node import EXTENDED, Node, frame_key
+
+
+class Delivery:
+    """The nodes that accept each key, in the order they were given."""
+
+    __slots__ = ("_receivers",)
+
+    def __init__(self, nodes: Sequence[Node]) -> None:
+        receivers: dict[int, list[Node]] = {}
+        for node in nodes:
+            for key in node.accepts:
+                receivers.setdefault(key, []).append(node)
+        self._receivers = {key: tuple(found) for key, found in receivers.items()}
+
+    def receivers(self, frame: Frame) -> tuple[Node, ...]:
+        """Every node that accepts ``frame`` (its sender too, if it does)."""
+        return self._receivers.get(frame_key(frame), ())
+
+    def deliver(self, frame: Frame, sender: str, rx_ns: int) -> bool:
+        """Hand ``frame`` to its receivers but ``sender`` as of ``rx_ns``; whether any
+        node accepts it."""
+        # frame_key, inline: this runs for every frame of every episode
+        found = self._receivers.get(frame.can_id | EXTENDED if frame.is_extended
+                                    else frame.can_id)
+        if not found:
+            return False
+        for node in found:
+            if node.name != sender:
+                node.deliver(frame, rx_ns)
+        return True

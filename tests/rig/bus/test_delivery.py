@@ -1,0 +1,33 @@
+"""rig.bus.delivery: the one rule of both clocks, on real nodes' acceptance filters."""
+
+from __future__ import annotations
+
+from rig.bus.delivery import Delivery
+from rig.bus.frames import Frame
+from rig.bus.node import Node
+
+
+class _Listener(Node):
+    def __init__(self, name: str, accepts: set[int]) -> None:
+        super().__init__()
+        self.name, self.accepts, self.got = name, frozenset(accepts), []
+
+    def on_frame(self, frame: Frame, now_ns: int) -> None:
+        self.got.append((frame.can_id, now_ns))
+
+
+def test_a_frame_goes_to_every_acceptor_but_its_sender() -> None:
+    a, b, c = _Listener("a", {0x181}), _Listener("b", {0x181, 0x201}), _Listener("c", {0x201})
+    delivery = Delivery([a, b, c])
+    assert delivery.deliver(Frame(0x181, bytes(6)), "a", 7)
+    assert (a.got, b.got, c.got) == ([], [(0x181, 7)], [])
+    assert not delivery.deliver(Frame(0x300, b""), "x", 8)  # nobody accepts it
+
+
+def test_29_bit_and_11_bit_identifiers_never_match() -> None:
+    node = _Listener("n", {0x201})
+    delivery = Delivery([node])
+    assert not delivery.receivers(Frame(0x201, bytes(4), is_extended=True))
+    delivery.deliver(Frame(0x201, bytes(4), is_extended=True), "x", 1)
+    assert node.got == []
+    assert delivery.receivers(Frame(0x201, bytes(4))) == (node,)
