@@ -22,6 +22,9 @@ setup() {
         rm -f .venv/.stamp-*; touch "$stamp"
     fi
     .venv/bin/dip-rig build-fmu >/dev/null  # fast, and proves the C toolchain works
+    # bytecode for every module now: a real-time run that imports a module for the first time
+    # (User-Mode Linux: over hostfs) would otherwise write it mid-loop and stall for ms
+    .venv/bin/python -m compileall -q rig cosim tests benchmarks >/dev/null
 }
 
 case "${1:-}" in
