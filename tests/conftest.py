@@ -45,6 +45,12 @@ def rig_log(rig_run_log: tuple[EpisodeResult, Path]) -> Path:
     return rig_run_log[1]
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    # The real-SocketCAN run inside User-Mode Linux goes first: it judges real time, and
+    # nothing the other tests start (process pools, clusters, threads) may still be busy then.
+    items.sort(key=lambda item: item.nodeid.split("::")[0] != "tests/test_uml_vcan.py")
+
+
 def pytest_collection_finish(session: pytest.Session) -> None:
     # A suite that collects nothing must never look like a pass (pytest's exit code 5 could be
     # swallowed by a wrapper): say so loudly.
