@@ -64,7 +64,6 @@ class _CanOpenDevice(CanOpenSlave):
     def __init__(self, rig: RigConfig) -> None:
         super().__init__(device_od.defaults(self, rig), rig.heartbeat_period_ns)
         self.rig = rig
-        self.nmt_state = NmtState.PRE_OPERATIONAL
         self._hb = Frame(HEARTBEAT_BASE + self.node_id, b"")
         self._hb_armed = False
         self.emcy_sent: dict[int, int] = {}

@@ -35,7 +35,7 @@ def run_realtime_episode(cfg: EpisodeConfig, bus: BusOptions, *, log_path: Path 
     for a process of its own, not for one that goes on to other work.
     """
     delay_made_by = bus.delay_made_by(cfg.rig)
-    granted = enter_realtime(rt_priority) if rt_priority > 0 else {}
+    granted = enter_realtime(rt_priority)
     with Plant(step_ns=cfg.rig.plant_step_ns) as plant:
         plant.start(cfg.params, cfg.initial_state())
         with (open_bus(bus) as can_bus,

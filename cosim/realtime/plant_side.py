@@ -225,7 +225,7 @@ def run_drive(run: PlantRunConfig, bus: BusOptions, *, log_path: Path | None = N
     must not start the controller before (its NMT START would be missed).
     """
     delay_made_by = bus.delay_made_by(run.rig)
-    granted = enter_realtime(rt_priority) if rt_priority > 0 else {}
+    granted = enter_realtime(rt_priority)
     with Plant(step_ns=run.rig.plant_step_ns) as plant:
         plant.start(run.params, run.initial_state())
         with (open_bus(bus) as can_bus,

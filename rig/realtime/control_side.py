@@ -138,7 +138,7 @@ def run_control(rig: RigConfig, controller: ControllerConfig, bus: BusOptions, *
     ``rt_priority`` > 0: first ask for SCHED_FIFO and locked memory (rig.realtime.priority).
     """
     delay_made_by = bus.delay_made_by(rig)
-    granted = enter_realtime(rt_priority) if rt_priority > 0 else {}
+    granted = enter_realtime(rt_priority)
     end_after = None if duration_s is None else seconds_to_ns(duration_s, "duration")
     clock = RunClock(epoch_ns, clock_offset_ns)
     # what takes long (tc, package metadata) before the bring-up: the drive side counts the

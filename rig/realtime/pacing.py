@@ -30,10 +30,15 @@ class Pacing:
         self._fired = array("q")
         self._rx = array("q")
 
-    def fired(self, tag: str, due_ns: int, at_ns: int) -> None:
-        if tag == self.period_tag:
-            self._late.append(at_ns - due_ns)
-            self._fired.append(at_ns)
+    def fired(self, tag: str, due_ns: int, at_ns: int) -> bool:
+        """Record a timer firing at ``at_ns`` that was due at ``due_ns``; whether it was an
+        overrun of the control period (a whole period or more late)."""
+        if tag != self.period_tag:
+            return False
+        late = at_ns - due_ns
+        self._late.append(late)
+        self._fired.append(at_ns)
+        return late >= self.period_ns
 
     def handled(self, latency_ns: int) -> None:
         self._rx.append(latency_ns)
@@ -51,6 +56,6 @@ class Pacing:
                 "cycles": len(fired),
                 "period_jitter": LatencyStats.of(jitter).as_dict(),
                 "lateness": LatencyStats.of(list(self._late)).as_dict(),
-                "overruns": sum(1 for late in self._late if late >= period),
+                "overruns": sum(1 for late in self._late if late >= period),  # as fired()
             })
         return out

@@ -28,16 +28,18 @@ _MCL_CURRENT, _MCL_FUTURE = 1, 2
 
 
 def enter_realtime(priority: int = DEFAULT_PRIORITY) -> dict[str, str]:
-    """Ask for SCHED_FIFO at ``priority`` (0: don't) and locked memory; what was granted."""
+    """Ask for SCHED_FIFO at ``priority`` and locked memory; what was granted (0: ask for
+    nothing, an ordinary process: ``{}``)."""
     if not 0 <= priority <= 99:
         raise ConfigError(f"a SCHED_FIFO priority is 1..99 (0: don't ask), got {priority}")
-    granted = {"scheduling": "ordinary (not asked)", "memory": "pageable"}
-    if priority > 0:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-            granted["scheduling"] = f"SCHED_FIFO {priority}"
-        except (OSError, AttributeError) as exc:  # no permission, or not Linux
-            granted["scheduling"] = f"ordinary (SCHED_FIFO refused: {_reason(exc)})"
+    if priority == 0:
+        return {}
+    granted = {"memory": "pageable"}
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        granted["scheduling"] = f"SCHED_FIFO {priority}"
+    except (OSError, AttributeError) as exc:  # no permission, or not Linux
+        granted["scheduling"] = f"ordinary (SCHED_FIFO refused: {_reason(exc)})"
     libc_name = ctypes.util.find_library("c")
     if libc_name is not None:
         libc = ctypes.CDLL(libc_name, use_errno=True)

@@ -258,9 +258,8 @@ class RealTimeRunner:
                     if due is None or self._stop is not None:
                         break
                     _, _, node, tag = heapq.heappop(timers)
-                    self.pacing.fired(tag, due, now)
-                    if (now - due >= self.pacing.period_ns and tag == self.pacing.period_tag
-                            and self.events is not None):  # a missed deadline says so in the log
+                    if self.pacing.fired(tag, due, now) and self.events is not None:
+                        # a missed deadline says so in the log
                         self.events.event(due, "runner", "overrun", {
                             "timer": tag, "late_ms": (now - due) / 1e6,
                             "detail": f"{tag} timer {(now - due) / 1e6:.2f} ms late",

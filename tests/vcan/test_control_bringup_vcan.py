@@ -58,7 +58,7 @@ def _run(channel: str, tmp: Path) -> tuple[dict[str, object], dict[str, object],
 def test_control_brings_the_drive_up_over_sdo_before_its_loop(tmp_path: Path) -> None:
     channel = f"vbu{os.getpid() % 100_000}"
     assert main(["vcan", "up", "--channel", channel, "--no-verify"]) == 0
-    try:  # one run, judged as it came (no retries)
+    try:  # one run, judged as it came
         drive, control, out, drive_log = _run(channel, tmp_path)
     finally:
         vcan_down(channel)

@@ -1,6 +1,6 @@
 """The rig in real time on a real SocketCAN vcan, with the delays made by kernel netem.
 
-Two 10 s runs, each judged as it came (no retries): one in one process with 10 ms on the command
+Two 10 s runs, each judged as it came: one in one process with 10 ms on the command
 and on the feedback path (``simulate --realtime --one-process``: every frame still crosses the
 kernel, and the one slow CPU of User-Mode Linux is not split between two processes), for holding
 the pendulum, its ISE against virtual time and the control period's jitter; one as two processes

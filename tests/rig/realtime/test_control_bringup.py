@@ -84,7 +84,7 @@ def _notifier_threads() -> list[str]:
 
 @pytest.mark.realtime
 def test_control_brings_the_drive_up_then_holds_the_pendulum(drive_side: Any) -> None:
-    bus = _bus()  # one run, judged as it came (no retries)
+    bus = _bus()  # one run, judged as it came
     drive = drive_side(bus, 3.0)
     lines: list[str] = []
     control = run_control(RIG, CONTROLLER, bus, startup_timeout_s=20.0,
