@@ -19,6 +19,11 @@ from rig.logs.foxglove import LogTopic
 from rig.logs.writer import KIND_KEY, McapFileWriter
 
 TOPIC_EVENTS: Final = "/events"
+#: A frame a real-time runner handled after a timer due later than the frame's rx time
+#: (rig.realtime.runner); a re-simulation of the log handles it in the same order.
+HANDLED_LATE: Final = "handled_late"
+#: A frame a real-time runner took from the bus after its run stopped: no node saw it.
+NOT_HANDLED: Final = "not_handled"
 
 _SCHEMA: Final = {
     "type": "object",

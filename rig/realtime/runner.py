@@ -22,7 +22,9 @@ instant the bus delivered it, not when this process got round to it: the loop's 
 bus's, and a log's frames re-simulate the run (rig.replay.check, cosim.plant.resim). ``tick``
 is called when the bus had nothing to deliver: the wall clock's time, for what must follow it
 between events. With a delay stage every frame goes through it, so that frames are handled in
-time order with the ones it held.
+time order with the ones it held. Frames are handled in rx order with the timers, except one
+that reaches the process after a timer due later than its rx time already fired: the log
+then says so (a ``handled_late`` event), and a re-simulation keeps the order handled.
 
 An echo is told from another process's frame by its ID and data matching a frame sent here
 and not yet echoed (python-can's ``is_rx`` cannot tell: on a vcan every frame is local). That
@@ -57,7 +59,7 @@ from rig.bus.frames import FOREIGN, Frame
 from rig.bus.node import Node
 from rig.bus.wire_timing import transmission_table
 from rig.errors import ConfigError
-from rig.logs.events import EventLog
+from rig.logs.events import HANDLED_LATE, NOT_HANDLED, EventLog
 from rig.logs.writer import RunLogWriter
 from rig.realtime.clock import RunClock
 from rig.realtime.pacing import Pacing
@@ -91,6 +93,7 @@ class RunnerResult:
     sent: int
     logged: int  # sent frames logged with their echo's rx time
     unconfirmed: int  # sent frames whose echo never came back
+    handled_late: int  # frames handled after a timer due later than their rx time
     foreign: int  # frames from another process
     error_frames: int
     bus_busy_ns: int  # nominal wire time of those frames at the rig's bit rate
@@ -169,6 +172,7 @@ class RealTimeRunner:
         self._startup_ns, self._silence_ns = startup_timeout_ns, silence_timeout_ns
         self.pacing = Pacing(period_tag, rig.control_period_ns)
         self.event_ns = 0  # run time of the event being handled
+        self._last_due = -1  # due time of the last timer fired, ns (handled_late)
         self.clock_ns = 0  # the run clock as last read, ns
         self._nodes = list(nodes)
         for node in self._nodes:
@@ -185,7 +189,7 @@ class RealTimeRunner:
         self._last_remote: int | None = None
         self._started = 0
         self.frames = self.sent = self.logged = self.lost = self.foreign = 0
-        self.error_frames = self.bus_busy_ns = 0
+        self.error_frames = self.bus_busy_ns = self.handled_late = 0
 
     # --- for the ports and the process around the runner ---------------------------------
     def request_stop(self, reason: str, *, interrupted: bool = False,
@@ -264,12 +268,13 @@ class RealTimeRunner:
                             "timer": tag, "late_ms": (now - due) / 1e6,
                             "detail": f"{tag} timer {(now - due) / 1e6:.2f} ms late",
                             "periods": (now - due) / self.pacing.period_ns})
-                    self.event_ns = due
+                    self.event_ns = self._last_due = due
                     node.on_timer(tag, due)  # the due time: periodic timers keep their grid
                     worked = True
                 while early and self._stop is None:  # taken with the timers, due after them
                     rx, frame = early.popleft()
                     self._arrive(frame, rx, now, deliver=True)
+                    worked = True
                 if tick is not None and woke_idle:  # all that was due ran: follow the clock
                     self._stopped_by(tick(now))
                 if end_ns is not None and now >= end_ns:
@@ -294,8 +299,11 @@ class RealTimeRunner:
                 idle += after - now
                 woke_idle = not ready
                 if ready:
-                    for received in io.take():
-                        self._on_received(received, after, deliver=True)
+                    if stage is None:  # handled at the top, in time order with due timers
+                        self._take_waiting(early)
+                    else:  # the stage orders them
+                        for received in io.take():
+                            self._on_received(received, after, deliver=True)
                     now = self.clock_ns = clock.now_ns()
                 else:
                     now = after
@@ -306,6 +314,9 @@ class RealTimeRunner:
                 for node in self._nodes:
                     node.stop(end)
                 if not failed:
+                    while early:  # taken from the bus, not handled: logged all the same
+                        rx, frame = early.popleft()
+                        self._arrive(frame, rx, end, deliver=False)
                     self._collect_echoes(end)
             finally:
                 gc.unfreeze()
@@ -317,7 +328,8 @@ class RealTimeRunner:
             interrupted=self._interrupted,
             started_ns=self._started, ended_ns=ended, stopped_ns=self._stopped_ns,
             frames=self.frames, sent=self.sent,
-            logged=self.logged, unconfirmed=unconfirmed, foreign=self.foreign,
+            logged=self.logged, unconfirmed=unconfirmed, handled_late=self.handled_late,
+            foreign=self.foreign,
             error_frames=self.error_frames, bus_busy_ns=self.bus_busy_ns,
             pacing=self.pacing.summary(wall, wall - idle),
             clock_offset_drift_ns=clock.offset_drift_ns, os_realtime=self._granted)
@@ -401,11 +413,34 @@ class RealTimeRunner:
             if self.log is not None:
                 self.log.frame(frame, tx, rx if rx > 0 else 0, sender)
             self.logged += 1
-        if not deliver:
+        receivers = self._delivery.receivers(frame)
+        if not receivers:
             return
-        if self._delivery.receivers(frame):
-            self.event_ns = rx  # the handlers act as of the frame's rx time
-            self._delivery.deliver(frame, sender, rx)
+        if not deliver:  # after the run: its nodes never see it
+            self._log_out_of_order(frame, rx, sender, receivers, NOT_HANDLED, {
+                "detail": f"frame 0x{frame.can_id:X} came after the run stopped"})
+            return
+        self.event_ns = rx  # the handlers act as of the frame's rx time
+        if rx < self._last_due:
+            self.handled_late += 1
+            self._log_out_of_order(frame, rx, sender, receivers, HANDLED_LATE, {
+                "timer_after_ns": self._last_due - rx,
+                "detail": f"frame 0x{frame.can_id:X} stamped "
+                          f"{(self._last_due - rx) / 1e6:.3f} ms before the timer it followed"})
+        self._delivery.deliver(frame, sender, rx)
+
+    def _log_out_of_order(self, frame: Frame, rx: int, sender: str, receivers: Sequence[Node],
+                          kind: str, fields: dict[str, object]) -> None:
+        """A frame not handled in rx order with the timers: one the bus stamped before a
+        timer that already fired (it reached this process too late; ``timer_after_ns``: from
+        its rx to that timer's due time, which a merge shifts alike), or one taken after the
+        run stopped. Time order alone would replay it otherwise, so the log says what was done
+        (rig.replay.check reads it back)."""
+        nodes = [n.name for n in receivers if n.name != sender]
+        if self.events is not None and nodes:
+            self.events.event(rx, "runner", kind, {
+                "can_id": frame.can_id, "extended": frame.is_extended,
+                "data": frame.data.hex(), "nodes": nodes, **fields})
 
     def _own_echo(self, frame: Frame) -> tuple[int, str] | None:
         """(tx_ns, sender) when ``frame`` is the echo of one sent here, else None."""

@@ -21,7 +21,10 @@ A wall-clock log (a real-time run) is re-simulated the same way, at the recorded
 the real-time runner handled them (rig.realtime.runner). Its tx times are when the process really
 queued each frame, some handling time after the event that caused it, which no re-simulation
 repeats: there each CAN ID's frames are compared in order, bit for bit, and the lag of the
-recorded tx times behind the re-simulated ones is reported, not judged.
+recorded tx times behind the re-simulated ones is reported, not judged. A frame its runner
+took from the socket only after a timer due later than the frame's rx time had fired (the
+kernel stamps before it delivers), or only after the run stopped, is named by an event in the
+log (``handled_late``, ``not_handled``), and is replayed as it was handled.
 """
 
 from __future__ import annotations
@@ -37,7 +40,8 @@ from rig.bus.frames import Frame, TimedFrame
 from rig.bus.node import Node
 from rig.canopen.protocol import CobId
 from rig.errors import ConfigError, LogFormatError
-from rig.logs.reader import read_frames, read_metadata
+from rig.logs.events import HANDLED_LATE, NOT_HANDLED, TOPIC_EVENTS
+from rig.logs.reader import channels, read_frames, read_metadata, read_topic
 from rig.rig_config import ControllerConfig
 
 PathLike = str | os.PathLike[str]
@@ -169,12 +173,39 @@ def _end_of_log(path: PathLike, last_rx_ns: int) -> int:
             from exc
 
 
+#: (CAN ID, extended, data, rx ns) of a frame a real-time runner did not handle in rx order
+#: -> the due time (ns) of the last timer it fired before the frame, or None: never handled.
+OutOfOrder = Mapping[tuple[int, bool, bytes, int], int | None]
+
+
+def out_of_order(path: PathLike, node_name: str) -> dict[tuple[int, bool, bytes, int], int | None]:
+    """The frames a real-time runner handled for ``node_name`` otherwise than in rx order
+    with its timers (its ``handled_late`` and ``not_handled`` events, rig.realtime.runner)."""
+    if TOPIC_EVENTS not in channels(path):
+        return {}
+    found: dict[tuple[int, bool, bytes, int], int | None] = {}
+    for t_ns, ev in read_topic(path, TOPIC_EVENTS):
+        kind = ev.get("kind")
+        if kind not in (HANDLED_LATE, NOT_HANDLED) or node_name not in ev.get("nodes", ()):
+            continue
+        try:
+            key = (int(ev["can_id"]), bool(ev["extended"]), bytes.fromhex(ev["data"]), t_ns)
+            found[key] = t_ns + int(ev["timer_after_ns"]) if kind == HANDLED_LATE else None
+        except (KeyError, TypeError, ValueError) as exc:
+            raise LogFormatError(f"{os.fspath(path)}: a {kind} event at {t_ns} ns lacks a "
+                                 f"field: {exc}") from exc
+    return found
+
+
 def rerun_node(node: Node, frames: Iterable[TimedFrame], path: PathLike = "",
-               start_ns: int | None = None) -> tuple[
+               start_ns: int | None = None, handled: OutOfOrder | None = None) -> tuple[
         CapturePort, list[TimedFrame], int, int, int]:
     """Run ``node`` on ``frames`` (in log order), started at ``start_ns`` (default: when the
     first frame was queued); returns its port, the recorded frames of the node, the number
-    fed, the last rx time and the longest tx -> rx time seen (ns)."""
+    fed, the last rx time and the longest tx -> rx time seen (ns).
+
+    A frame in ``handled`` goes as its runner handled it: after the node's timers due up to
+    the one the runner fired before it, though its rx time is earlier, or not at all."""
     port = CapturePort(node.name)
     node.attach(port)
     recorded: list[TimedFrame] = []
@@ -198,7 +229,13 @@ def rerun_node(node: Node, frames: Iterable[TimedFrame], path: PathLike = "",
         if tf.sender == name:
             recorded.append(tf)
         elif delivery.receivers(tf.frame):
-            port.fire_timers(node, tf.rx_ns)
+            until: int | None = tf.rx_ns
+            if handled:
+                f = tf.frame
+                until = handled.get((f.can_id, f.is_extended, f.data, tf.rx_ns), tf.rx_ns)
+            if until is None:
+                continue  # its runner never handled it
+            port.fire_timers(node, until)
             port.now = tf.rx_ns
             delivery.deliver(tf.frame, tf.sender, tf.rx_ns)
             fed += 1
@@ -268,7 +305,8 @@ def check_node(path: PathLike, node: Node, *, wall_clock: bool) -> CheckReport:
         # the node's process started on its own (after the other side, say): with its first
         # frame, which it sends as it starts
         start = min((tf.tx_ns for tf in frames if tf.sender == node.name), default=None)
-    port, recorded, fed, last_rx, longest = rerun_node(node, frames, path, start)
+    handled = out_of_order(path, node.name) if wall_clock else None
+    port, recorded, fed, last_rx, longest = rerun_node(node, frames, path, start, handled)
     # A wall-clock run's nodes stop when its runner does (the other side's end, say): at the
     # event that stopped it, as its summary says (older logs: the node's own last frame).
     end = (max((tf.tx_ns for tf in recorded), default=last_rx) if wall_clock

@@ -38,7 +38,7 @@ from rig.plant_params import PlantParams
 from rig.realtime.clock import RunClock
 from rig.realtime.pacing import Pacing
 from rig.realtime.runner import RealTimeRunner, RunnerResult, stop_on_signals
-from rig.replay.check import check_controller, scaled_gains
+from rig.replay.check import check_controller, check_node, rerun_node, scaled_gains
 from rig.rig_config import ControllerConfig, RigConfig
 
 DELAY_S = 0.010
@@ -400,3 +400,104 @@ def test_an_overrun_is_an_event_in_the_log(tmp_path: Path) -> None:
     assert all(e["source"] == "runner" and e["late_ms"] >= 5.0 for e in events)
     lines = [m["message"] for _, m in read_topic(log_path, "/log")]
     assert any("overrun" in line and "ms late" in line for line in lines)
+
+
+class _LaggingBus(can.BusABC):
+    """python-can's virtual bus handing each received message over ``lag_s`` after its
+    timestamp, which it keeps: a kernel whose socket delivery lags its receive stamps (as
+    softirqs do in User-Mode Linux), so a frame stamped before a timer's due time can reach
+    the runner after that timer fired."""
+
+    def __init__(self, channel: str, lag_s: float) -> None:
+        self._inner = can.Bus(interface="virtual", channel=channel, receive_own_messages=True)
+        self._lag = lag_s
+        self._held: list[can.Message] = []
+        super().__init__(channel=channel)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        deadline = time.time() + (timeout or 0.0)
+        while True:
+            while (msg := self._inner.recv(0)) is not None:
+                self._held.append(msg)
+            if self._held and time.time() >= self._held[0].timestamp + self._lag:
+                return self._held.pop(0), False
+            if time.time() >= deadline:
+                return None, False
+            time.sleep(0.0002)
+
+    def shutdown(self) -> None:
+        self._inner.shutdown()
+        super().shutdown()
+
+
+class _Counter(Node):
+    """Boots (a frame at its start, as rig nodes do), then every 5 ms sends how many 0x101
+    frames it heard: its output depends on the order in which frames and timer were handled."""
+
+    name = "counter"
+    accepts = frozenset({0x101})
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.heard = 0
+        self.started = threading.Event()
+
+    def start(self, now_ns: int) -> None:
+        self.started.set()
+        self.port.send(Frame(0x701, b"\x00"))
+        self.port.arm_timer(now_ns + 5 * MS, "tick")
+
+    def on_frame(self, frame: Frame, now_ns: int) -> None:
+        self.heard += 1
+
+    def on_timer(self, tag: str, now_ns: int) -> None:
+        self.port.send(Frame(0x181, self.heard.to_bytes(2, "little")))
+        self.port.arm_timer(now_ns + 5 * MS, "tick")
+
+
+@pytest.mark.realtime
+def test_frames_handled_after_a_later_timer_replay_in_the_order_handled(tmp_path: Path
+                                                                        ) -> None:
+    log_path = tmp_path / "late.mcap"
+    channel = f"late-{os.getpid()}-{time.monotonic_ns()}"
+    with (_LaggingBus(channel, lag_s=0.002) as bus,
+          can.Bus(interface="virtual", channel=channel) as peer,
+          RunLogWriter(log_path) as log):
+        clock = RunClock()
+        counter = _Counter()
+        runner = RealTimeRunner(bus, [counter], rig=RigConfig(), clock=clock, log=log)
+        stop = threading.Event()
+
+        def talk() -> None:  # a frame a ms: some are stamped within 2 ms before a tick
+            counter.started.wait()  # (a replay starts the node with its first frame)
+            i = 0
+            while not stop.is_set():
+                peer.send(can.Message(arbitration_id=0x101, data=[i & 0xFF],
+                                      is_extended_id=False))
+                i += 1
+                time.sleep(0.001)
+
+        thread = threading.Thread(target=talk)
+        thread.start()
+        try:
+            result = runner.run(clock.now_ns() + 300 * MS)
+        finally:
+            stop.set()
+            thread.join()
+    events = [m for _, m in read_topic(log_path, "/events") if m["kind"] == "handled_late"]
+    assert result.handled_late == len(events) > 0
+    assert all(e["nodes"] == ["counter"] and e["timer_after_ns"] > 0 for e in events)
+    report = check_node(log_path, _Counter(), wall_clock=True)
+    assert report.ok, report.describe()
+    assert report.recorded > 40  # ~60 ticks in 0.3 s, and the boot frame
+    # in time order alone (the late frames before the timers they followed), it differs
+    frames = sorted(read_frames(log_path), key=lambda tf: tf.rx_ns)
+    start = min(tf.tx_ns for tf in frames if tf.sender == "counter")
+    port, recorded, *_ = rerun_node(_Counter(), frames, log_path, start_ns=start)
+    ticks = [tf.frame.data for tf in port.sent if tf.frame.can_id == 0x181]
+    logged = [tf.frame.data for tf in recorded if tf.frame.can_id == 0x181]
+    n = min(len(ticks), len(logged))
+    assert ticks[:n] != logged[:n]
