@@ -100,6 +100,11 @@ def add_parsers(sub: Any) -> None:
     q.add_argument("--dbc", type=Path,
                    help=".csv: another DBC than the rig's for the log's scaling")
     add_force_argument(q)
+    q = logs.add_parser("merge", help="one log from the logs of a real-time run's sides "
+                                      "(each frame once, every other topic kept)")
+    q.add_argument("sides", type=Path, nargs="+", metavar="SIDE.mcap")
+    q.add_argument("--out", type=Path, required=True, metavar="MERGED.mcap")
+    add_force_argument(q)
     q = logs.add_parser("recover", help="a complete, indexed log from a truncated one")
     q.add_argument("broken", type=Path, metavar="BROKEN.mcap")
     q.add_argument("fixed", type=Path, metavar="FIXED.mcap")
@@ -222,6 +227,8 @@ def _log(args: argparse.Namespace) -> int:
         return _info(args)
     if args.log_command == "export":
         return _export(args)
+    if args.log_command == "merge":
+        return _merge(args)
     return _recover(args)
 
 
@@ -290,6 +297,23 @@ def _export(args: argparse.Namespace) -> int:
     check_log(log)  # a bad file fails before python-can creates the output
     frames = export_frames(log, args.out)
     print(f"{args.out}: {frames} frames")
+    return 0
+
+
+def _merge(args: argparse.Namespace) -> int:
+    from rig.logs.merge import merge_logs
+    from rig.logs.reader import topics
+
+    sides = [_readable(p) for p in args.sides]
+    if any(p.resolve() == args.out.resolve() for p in sides):
+        raise ConfigError(f"{args.out} is one of the logs to merge")
+    refuse_existing(args.out, force=args.force)
+    read = merge_logs(sides, args.out)
+    counts = topics(args.out)
+    print(f"{args.out}: {counts.get('/can/frames', 0)} frames from "
+          + ", ".join(f"{s.side} ({s.frames}{'' if s.complete else ', cut short'})"
+                      for s in read)
+          + "; topics: " + ", ".join(f"{t} {n}" for t, n in sorted(counts.items())))
     return 0
 
 

@@ -388,6 +388,19 @@ def read_topics(
         raise LogFormatError(f"{scan.path} has no topic {sorted(missing)}; it has {have}")
 
 
+def raw_messages(path: PathLike, skip_kinds: frozenset[str] = frozenset()
+                 ) -> Iterator[tuple[ChannelInfo, int, int, bytes]]:
+    """``(channel, log_time_ns, publish_time_ns, data)`` of every message, undecoded, in the
+    order logged, but those on channels whose kind is in ``skip_kinds``."""
+    scan = _Scan(path)
+    for ev in scan:
+        if isinstance(ev, _Message):
+            info = scan.channels[ev.channel_id]
+            if info.kind not in skip_kinds:
+                yield info, ev.log_time, ev.publish_time, ev.data
+    _require_frames(scan)
+
+
 def check_log(path: PathLike) -> None:
     """Raise :class:`LogFormatError` unless ``path`` begins as a dip-rig run log does (MCAP
     magic, a header with the dip-rig profile); reads only the first records."""

@@ -90,3 +90,33 @@ def test_the_merged_log_keeps_each_frame_once_with_its_sender(side_logs: dict[st
     both = _frames(side_logs["drive"]) | _frames(side_logs["control"])
     assert _frames(merged) == both  # and nothing that either side saw is lost
     assert FOREIGN not in {tf.sender for tf in frames}  # every one from its sender's log
+
+
+def _messages_by_topic(path: Path) -> dict[str, Counter[tuple[int, bytes]]]:
+    """(log time, bytes) of every message per topic, read with mcap's own reader."""
+    from mcap.reader import make_reader
+
+    out: dict[str, Counter[tuple[int, bytes]]] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for channel in reader.get_summary().channels.values():
+            out.setdefault(channel.topic, Counter())
+        for _, channel, message in reader.iter_messages():
+            out[channel.topic][message.log_time, bytes(message.data)] += 1
+    return out
+
+
+@pytest.mark.realtime
+def test_the_merged_log_keeps_every_topic_of_its_sides(side_logs: dict[str, Path],
+                                                       tmp_path: Path) -> None:
+    merged = tmp_path / "merged.mcap"
+    merge_logs([side_logs["drive"], side_logs["control"]], merged)
+    drive, control = (_messages_by_topic(side_logs[s]) for s in ("drive", "control"))
+    got = _messages_by_topic(merged)
+    assert set(got) == set(drive) | set(control)
+    assert {"/plant/tf", "/plant/scene", "/plant/angles"} <= set(got)  # the Foxglove view
+    assert sum(got["/plant/tf"].values()) > 0.9 * DURATION_S / 0.01
+    # each message as often as a side had it: one that both sides logged, once (the frames,
+    # re-encoded with their sender, are tested above)
+    for topic in set(got) - {"/can/frames"}:
+        assert got[topic] == drive.get(topic, Counter()) | control.get(topic, Counter()), topic

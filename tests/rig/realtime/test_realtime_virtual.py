@@ -7,6 +7,7 @@ User-Mode Linux. Nothing here asserts on wall-clock durations.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import statistics
@@ -31,6 +32,8 @@ from rig.cli.launcher import control_argv, drive_argv, rig_argv, run_realtime_pr
 from rig.cli.main import main, parse_args
 from rig.cli.simulate import rig_config
 from rig.errors import BusError, ConfigError
+from rig.logs.events import EventLog
+from rig.logs.foxglove import PlantView
 from rig.logs.merge import merge_logs
 from rig.logs.reader import frame_latencies_ns, read_frames, read_metadata, read_topic
 from rig.logs.writer import RunLogWriter
@@ -327,6 +330,73 @@ def test_merge_puts_every_frame_once_on_one_clock(tmp_path: Path) -> None:
     assert meta["config"]["side"] == "merged" and meta["config"]["sides"] == "drive,control"
     assert meta["drive.summary"]["side"] == "drive" and meta["summary"]["verdict"] == "ok"
     assert [t for t, _ in read_topic(tmp_path / "m.mcap", "/drive/x")] == [1020]
+
+
+def _viewed_side_log(path: Path, side: str, epoch_ns: int) -> None:
+    """A side log with the Foxglove view of one plant state and two events."""
+    with RunLogWriter(path) as log:
+        log.metadata("config", {"rig": RigConfig().as_json(), "side": side,
+                                "clock.epoch_monotonic_ns": str(epoch_ns)})
+        log.frame(Frame(0x080, b""), 0, 10, side)
+        PlantView(log, PlantParams()).show(20, (0.0, 0.1, 0.2, 0.0, 0.0, 0.0))
+        events = EventLog(log)
+        events.event(30, side, "lost", {"cause": "SYNC lost"})
+        events.event(40, "both", "note", {})
+        log.close({"side": side})
+
+
+def _mcap_messages(path: Path) -> dict[str, list[tuple[int, dict[str, Any]]]]:
+    """(log time, JSON body) per topic, read with mcap's own reader."""
+    from mcap.reader import make_reader
+
+    out: dict[str, list[tuple[int, dict[str, Any]]]] = {}
+    with open(path, "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages():
+            if channel.message_encoding == "json":
+                out.setdefault(channel.topic, []).append((message.log_time,
+                                                          json.loads(message.data)))
+    return out
+
+
+def test_merge_copies_the_other_topics_on_the_merged_clock(tmp_path: Path) -> None:
+    _viewed_side_log(tmp_path / "d.mcap", "drive", 1000)
+    _viewed_side_log(tmp_path / "c.mcap", "control", 0)
+    merge_logs([tmp_path / "d.mcap", tmp_path / "c.mcap"], tmp_path / "m.mcap")
+    got = _mcap_messages(tmp_path / "m.mcap")
+    assert [(t, e["t_ns"], e["source"]) for t, e in got["/events"]] == [
+        (30, 30, "control"), (40, 40, "both"), (1030, 1030, "drive"), (1040, 1040, "both")]
+    stamps = [(t, m["timestamp"]["nsec"]) for t, m in got["/log"]]
+    assert stamps == [(30, 30), (40, 40), (1030, 1030), (1040, 1040)]
+    assert [(t, {x["timestamp"]["nsec"] for x in m["transforms"]})
+            for t, m in got["/plant/tf"]] == [(20, {20}), (1020, {1020})]
+    assert [(t, {e["timestamp"]["nsec"] for e in m["entities"]})
+            for t, m in got["/plant/scene"]] == [(0, {0}), (1000, {1000})]
+    assert len(got["/plant/angles"]) == 2
+
+
+def test_merge_keeps_a_message_both_sides_logged_once(tmp_path: Path) -> None:
+    _viewed_side_log(tmp_path / "d.mcap", "drive", 0)
+    _viewed_side_log(tmp_path / "c.mcap", "control", 0)
+    merge_logs([tmp_path / "d.mcap", tmp_path / "c.mcap"], tmp_path / "m.mcap")
+    got = _mcap_messages(tmp_path / "m.mcap")
+    assert [(t, e["source"]) for t, e in got["/events"]] == [(30, "drive"), (30, "control"),
+                                                             (40, "both")]
+    assert len(got["/log"]) == 3 and len(got["/plant/tf"]) == 1  # the same view: once
+    assert len(got["/plant/scene"]) == 1
+
+
+def test_log_merge_on_the_command_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                                       ) -> None:
+    _viewed_side_log(tmp_path / "d.mcap", "drive", 0)
+    _viewed_side_log(tmp_path / "c.mcap", "control", 0)
+    argv = ["log", "merge", str(tmp_path / "d.mcap"), str(tmp_path / "c.mcap"),
+            "--out", str(tmp_path / "m.mcap")]
+    assert main(argv) == 0
+    assert "2 frames from drive (1), control (1)" in capsys.readouterr().out  # once each
+    assert len(_mcap_messages(tmp_path / "m.mcap")["/events"]) == 3
+    assert main(argv) == 2 and "--force" in capsys.readouterr().err
+    assert main([*argv[:3], "--out", argv[2], "--force"]) == 2
+    assert "is one of the logs to merge" in capsys.readouterr().err
 
 
 def test_a_side_log_is_not_re_simulated(tmp_path: Path, capsys: pytest.CaptureFixture[str]
