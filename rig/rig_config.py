@@ -103,6 +103,21 @@ class RigConfig:
         return max([self.command_delay_ns, self.feedback_delay_ns,
                     *(ns for _, ns in self.latency_by_id)])
 
+    def feedback_state(self, position_inc: int, velocity_inc_s: int, lower: int,
+                       lower_s: int, upper: int, upper_s: int
+                       ) -> tuple[float, float, float, float, float, float]:
+        """[x, theta1, theta2, dx, dtheta1, dtheta2] (m, rad, m/s, rad/s) from one feedback
+        set's raw values: the drive's cart position (increments) and velocity (increments/s),
+        each encoder's position (counts) and speed (counts/s); with ``upper_encoder``
+        relative, the upper encoder measures the joint (theta2 - theta1)."""
+        s = self.scaling
+        th1, w1 = s.counts_to_angle(lower), s.counts_to_angular_velocity(lower_s)
+        th2, w2 = s.counts_to_angle(upper), s.counts_to_angular_velocity(upper_s)
+        if self.upper_encoder == "relative":
+            th2, w2 = th1 + th2, w1 + w2
+        return (s.increments_to_cart_position(position_inc), th1, th2,
+                s.increments_to_cart_velocity(velocity_inc_s), w1, w2)
+
     def with_delay(self, command_s: float = 0.0, feedback_s: float = 0.0) -> RigConfig:
         return replace(self, command_delay_ns=seconds_to_ns(command_s, "command delay"),
                        feedback_delay_ns=seconds_to_ns(feedback_s, "feedback delay"))

@@ -62,8 +62,9 @@ class PlantResimReport:
                 f"t={self.worst_t_ns / 1e9:.3f} s ({fields}); {force}")
 
 
-class _Feed:
-    """Delivers recorded frames through the master's bus, one scheduled at a time."""
+class FrameFeed:
+    """Delivers recorded frames (those with an ID in ``wanted``) through the master's bus at
+    their recorded rx times, one scheduled at a time; call :meth:`next` once to begin."""
 
     def __init__(self, master: VirtualTimeMaster, frames: Iterator[TimedFrame],
                  wanted: frozenset[int]) -> None:
@@ -134,7 +135,7 @@ def resimulate_plant(path: PathLike, *, plant: Plant | None = None,
         master.add_nodes(nodes)
         frames = (tf._replace(tx_ns=tf.tx_ns - origin, rx_ns=tf.rx_ns - origin)
                   for tf in read_frames(path))
-        _Feed(master, frames, frozenset().union(*(n.accepts for n in nodes))).next()
+        FrameFeed(master, frames, frozenset().union(*(n.accepts for n in nodes))).next()
         master.run(recorded[-1][0])
         return _compare(recorded, trajectory, forces.changes,
                         sha256(plant.path) == logged.fmu_sha256)

@@ -44,6 +44,19 @@ def _remap(text: str) -> list[tuple[int, int]]:
     return out
 
 
+def _signal_tolerance(text: str) -> tuple[str, int]:
+    name, sep, value = text.partition("=")
+    if not sep or not name.strip():
+        raise argparse.ArgumentTypeError(f"expected SIGNAL=N, got {text!r}")
+    try:
+        n = int(value)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{name}: {value!r} is not a whole number") from exc
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"{name}: a tolerance must not be negative")
+    return name.strip(), n
+
+
 def add_parsers(sub: Any) -> None:
     p = sub.add_parser("replay", help="put a log's frames back onto a bus, or re-simulate "
                                       "its controller (--check) or plant (--plant)")
@@ -54,7 +67,9 @@ def add_parsers(sub: Any) -> None:
                            "sends the recorded commands bit for bit")
     mode.add_argument("--plant", action="store_true",
                       help="re-simulate the plant FMU on the recorded commands and compare "
-                           "with the recorded plant state")
+                           "with the recorded plant state; a log without one (a "
+                           "controller's own log): compare the feedback the simulated drive "
+                           "and encoders send with the logged feedback")
     g = p.add_argument_group("replay onto a bus")
     g.add_argument("--rate", type=float, default=1.0,
                    help="1 = real time (default), 2 = twice as fast, 0 = as fast as possible")
@@ -81,6 +96,14 @@ def add_parsers(sub: Any) -> None:
     g.add_argument("--fmi", type=int, choices=(2, 3), default=2, help="FMU version (default 2)")
     g.add_argument("--tolerance", type=float, default=1e-9,
                    help="largest state deviation that passes, SI units (default 1e-9)")
+    g.add_argument("--horizon", type=float, default=0.1, metavar="SECONDS",
+                   help="a log without plant states: restart the plant from the logged "
+                        "feedback this often (default 0.1)")
+    g.add_argument("--feedback-tolerance", type=_signal_tolerance, action="append",
+                   default=[], metavar="SIGNAL=N",
+                   help="a log without plant states: the largest difference that passes for "
+                        "a feedback signal (named as the report names it, e.g. "
+                        "encoder_upper.speed=60), in its raw units; repeatable")
     p.add_argument("--json", action="store_true", help="machine-readable output")
 
     p = sub.add_parser("log", help="inspect, export or recover a run log")
@@ -200,8 +223,12 @@ def _check(args: argparse.Namespace, log: Path) -> int:
 def _plant(args: argparse.Namespace, log: Path) -> int:
     from cosim.plant.fmu_plant import Plant
     from cosim.plant.resim import resimulate_plant
+    from rig.logs.reader import topics
     from rig.logs.run_config import read_logged_config
+    from rig.logs.writer import TOPIC_STATE
 
+    if not topics(log).get(TOPIC_STATE):
+        return _plant_feedback(args, log)
     logged = read_logged_config(log)
     params = (logged.require_plant()[0].with_values(**dict(args.param)).validated()
               if args.param else None)
@@ -218,6 +245,28 @@ def _plant(args: argparse.Namespace, log: Path) -> int:
         print(("OK " if ok else "DIFFERENT ") + report.describe()
               + f" (tolerance {args.tolerance:g})")
     return 0 if ok else DIFFERENT
+
+
+def _plant_feedback(args: argparse.Namespace, log: Path) -> int:
+    """``replay --plant`` on a log without plant states (cosim.plant.feedback_resim)."""
+    from cosim.plant.feedback_resim import resimulate_feedback
+    from cosim.plant.fmu_plant import Plant
+    from rig.logs.run_config import read_logged_config
+    from rig.plant_params import PlantParams
+    from rig.rig_config import seconds_to_ns
+
+    logged = read_logged_config(log)
+    params = ((logged.params or PlantParams()).with_values(**dict(args.param)).validated()
+              if args.param else None)
+    with Plant(fmi_version=args.fmi, step_ns=logged.rig.plant_step_ns) as plant:
+        report = resimulate_feedback(log, plant=plant, params=params,
+                                     horizon_ns=seconds_to_ns(args.horizon, "--horizon"),
+                                     tolerance=dict(args.feedback_tolerance))
+    if args.json:
+        print(json.dumps(report.as_dict(), indent=2))
+    else:
+        print(("OK " if report.ok else "DIFFERENT ") + report.describe())
+    return 0 if report.ok else DIFFERENT
 
 
 # -- log -----------------------------------------------------------------------------------

@@ -63,10 +63,7 @@ class ControllerNode(Node):
         self.rig = rig
         self.config = controller
         s: Scaling = rig.scaling
-        self._pos, self._vel = s.increments_to_cart_position, s.increments_to_cart_velocity
-        self._ang, self._rate = s.counts_to_angle, s.counts_to_angular_velocity
         self._to_torque = s.force_to_torque_permille
-        self._relative_upper = rig.upper_encoder == "relative"
         self._k = tuple(float(g) for g in controller.gains)
         self._raw = [0, 0, 0, 0, 0, 0, 0]  # statusword, pos, vel, th1, w1, th2, w2 (raw)
         self._have = 0
@@ -159,11 +156,7 @@ class ControllerNode(Node):
     def state_estimate(self) -> tuple[float, float, float, float, float, float]:
         """[x, theta1, theta2, dx, dtheta1, dtheta2] from the last raw feedback (SI units)."""
         r = self._raw
-        th1, w1 = self._ang(r[3]), self._rate(r[4])
-        th2, w2 = self._ang(r[5]), self._rate(r[6])
-        if self._relative_upper:
-            th2, w2 = th1 + th2, w1 + w2
-        return (self._pos(r[1]), th1, th2, self._vel(r[2]), w1, w2)
+        return self.rig.feedback_state(r[1], r[2], r[3], r[4], r[5], r[6])
 
     def _command(self) -> None:
         statusword = self._raw[0]

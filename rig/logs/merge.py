@@ -65,7 +65,7 @@ def merge_logs(paths: Sequence[PathLike], out: PathLike,
     epochs = [int(m.get("config", {}).get("clock.epoch_monotonic_ns", "0")) for m in metas]
     base = min(epochs)
     events: list[tuple[int, int, int, tuple[Any, ...]]] = []
-    sides = []
+    sides: list[SideLog] = []
     copied: list[ChannelInfo] = []  # the channels copied as they are, in the sides' order
     for path, meta, epoch in zip(paths, metas, epochs, strict=True):
         shift = epoch - base

@@ -408,21 +408,29 @@ def check_log(path: PathLike) -> None:
         return
 
 
+def _records_outside_messages(path: PathLike) -> tuple[_Scan, list[_Metadata]]:
+    """A pass for channels and metadata. The rig's writer puts channels outside chunks, where
+    a pass that skips the chunks finds them; other writers (mcap's own, when a log was
+    edited) put them into the chunk before their first message: then the chunks are read."""
+    scan = _Scan(path, messages=False)
+    records = [ev for ev in scan if isinstance(ev, _Metadata)]
+    if scan.chunks and not any(i.topic == TOPIC_FRAMES for i in scan.channels.values()):
+        scan = _Scan(path)
+        records = [ev for ev in scan if isinstance(ev, _Metadata)]
+    _require_frames(scan)
+    return scan, records
+
+
 def channels(path: PathLike) -> dict[str, ChannelInfo]:
     """Every channel of the log by topic, with its schema and kind."""
-    scan = _Scan(path, messages=False)
-    for _ in scan:
-        pass
-    _require_frames(scan)
+    scan, _ = _records_outside_messages(path)
     return {info.topic: info for info in scan.channels.values()}
 
 
 def read_metadata(path: PathLike) -> dict[str, dict[str, str]]:
     """The metadata records by name (a later record of the same name wins)."""
-    scan = _Scan(path, messages=False)
-    out = {ev.name: ev.data for ev in scan if isinstance(ev, _Metadata)}
-    _require_frames(scan)
-    return out
+    _, records = _records_outside_messages(path)
+    return {ev.name: ev.data for ev in records}
 
 
 def topics(path: PathLike) -> dict[str, int]:

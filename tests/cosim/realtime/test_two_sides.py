@@ -12,10 +12,12 @@ from pathlib import Path
 import pytest
 from rig_run import CONTROLLER
 
+from cosim.plant.feedback_resim import resimulate_feedback
 from cosim.realtime.plant_side import run_drive
 from cosim.virtual.episode import PlantRunConfig
 from rig.bus.config import BusOptions
 from rig.bus.frames import FOREIGN
+from rig.cli.main import main
 from rig.logs.merge import merge_logs
 from rig.logs.reader import read_frames
 from rig.realtime.clock import realtime_offset_ns
@@ -77,6 +79,19 @@ def test_the_controllers_own_log_replays(side_logs: dict[str, Path]) -> None:
     check = check_controller(side_logs["control"])
     assert check.ok, check.describe()
     assert check.by_id[0x201] > 0.9 * DURATION_S / 0.005
+
+
+@pytest.mark.realtime
+def test_the_controllers_own_log_re_simulates_the_plant(side_logs: dict[str, Path],
+                                                        capsys: pytest.CaptureFixture[str]
+                                                        ) -> None:
+    """No plant states in it: the feedback the re-simulated plant gives is compared with the
+    drive side's, as the controller received it."""
+    assert main(["replay", "--plant", str(side_logs["control"])]) == 0
+    assert capsys.readouterr().out.startswith("OK no /plant/state in the log")
+    report = resimulate_feedback(side_logs["control"])
+    assert report.feedback_sets > 0.8 * DURATION_S / 0.005
+    assert max(s.max_error for s in report.signals if s.name.endswith("position")) <= 1
 
 
 @pytest.mark.realtime
