@@ -279,6 +279,7 @@ class _Compare:
             self._by_id.setdefault(can_id, []).append((place, agreement))
         self.compared_syncs: set[int] = set()
         self.unlogged: list[tuple[int, int]] = []  # (CAN ID, SYNC ns) of ones the log lacks
+        self.lag_ns = 0  # the longest a logged frame came after its SYNC
 
     def sent(self, frame: Frame, sync_ns: int) -> None:
         if frame.can_id not in self._by_id or frame.is_extended:
@@ -287,6 +288,7 @@ class _Compare:
         if logged is None:
             self.unlogged.append((frame.can_id, sync_ns))
             return
+        self.lag_ns = max(self.lag_ns, logged.rx_ns - sync_ns)
         if self._restart.restarted_ns == sync_ns:
             return  # equal by construction
         got = _values(frame.can_id, frame.data)
@@ -440,14 +442,15 @@ def resimulate_feedback(path: PathLike, *, plant: Plant | None = None,
         master.run(end)
         fmu_ok = (sha256(plant.path) == logged_cfg.fmu_sha256 if logged_cfg.fmu_sha256
                   else None)
-    # logged frames no simulated one answered, and simulated ones the log lacks (but those
-    # whose SYNC came so late that they would have arrived after the log's end)
+    # logged frames no simulated one answered, and simulated ones the log lacks, but those
+    # whose SYNC came so late that they could have arrived after the log's end (twice the
+    # longest lag seen, and a period: a stalled process answers late)
     unsent = {cid: logged.skipped[cid] + logged.left(cid) for cid in FEEDBACK_IDS}
     missing = {cid: len(times) for cid, times in unsent.items()}
     firsts = [t for times in unsent.values() for t in times]
     extra, in_flight = dict.fromkeys(FEEDBACK_IDS, 0), 0
     for cid, sync in compare.unlogged:
-        if sync + rig.latency_ns(cid) + rig.control_period_ns > end:
+        if sync + 2 * compare.lag_ns + rig.control_period_ns > end:
             in_flight += 1
         else:
             extra[cid] += 1

@@ -13,7 +13,9 @@ real-time plant side (cosim.realtime.plant_side) with the wall-clock time since 
 
 Call sequence: ``plant.start(...)`` -> ``PlantStepper(plant, ...)`` -> ``advance(t)`` with
 non-decreasing ``t`` (an earlier ``t`` is a no-op), ``force`` set between calls -> read
-``plant_ns``, ``steps``, ``stop_reason`` and ``stop_ns``.
+``plant_ns``, ``steps``, ``stop_reason`` and ``stop_ns``. Times are on the caller's clock,
+whose ``start_ns`` is the plant's t = 0 (the virtual master's clock, where a bring-up may
+come first; the real-time plant side passes plant time); the observer gets plant time.
 """
 
 from __future__ import annotations
@@ -24,30 +26,33 @@ from cosim.plant.fmu_plant import Plant
 from rig.logs.foxglove import PlantView
 from rig.logs.writer import RunLogWriter
 
-# Called at every plant grid step with (t_ns, state); a returned string stops the run.
+# Called at every plant grid step with (plant time ns, state); a returned string stops the run.
 StepObserver = Callable[[int, tuple[float, ...]], str | None]
 
 
 class PlantStepper:
-    """Steps ``plant`` to given plant times (ns since its start) holding ``force`` (N).
+    """Steps ``plant`` to given times of the caller's clock (ns; the plant's t = 0 at
+    ``start_ns``) holding ``force`` (N).
 
-    ``log_offset_ns`` is added to the plant time of each logged state: the run clock's time of
-    the plant's t = 0 (0 in virtual time). The observer's first non-None answer is kept in
-    ``stop_reason``; stepping goes on regardless (the caller decides when to stop).
+    ``log_offset_ns`` is added to the caller's time of each logged state: the run clock's
+    time of the caller's 0 (0 in virtual time). The observer's first non-None answer is kept
+    in ``stop_reason``; stepping goes on regardless (the caller decides when to stop).
     """
 
     # No __slots__: CPython 3.11's inline instance values read faster here (measured).
 
     def __init__(self, plant: Plant, step_ns: int, *, log: RunLogWriter | None = None,
-                 observer: StepObserver | None = None, log_offset_ns: int = 0) -> None:
+                 observer: StepObserver | None = None, log_offset_ns: int = 0,
+                 start_ns: int = 0) -> None:
         self.plant = plant
         self.step_ns = step_ns
         self.force = 0.0
-        self.plant_ns = plant.time_ns
+        self.start_ns = start_ns
+        self.plant_ns = start_ns + plant.time_ns  # caller's clock, as every time here
         self.next_grid = self.plant_ns + step_ns
         self.steps = 0
         self.stop_reason: str | None = None
-        self.stop_ns: int | None = None  # plant time of the grid step that gave stop_reason
+        self.stop_ns: int | None = None  # the grid step that gave stop_reason
         self._log = log
         self._observer = observer
         self._offset = log_offset_ns
@@ -68,7 +73,7 @@ class PlantStepper:
         if plant_ns >= t_ns:
             return
         plant, log, observer, force = self.plant, self._log, self._observer, self.force
-        next_grid = self.next_grid
+        next_grid, start = self.next_grid, self.start_ns
         watched = log is not None or observer is not None
         while next_grid <= t_ns:  # whole grid steps (from a part step's end to the grid)
             if watched:
@@ -79,7 +84,7 @@ class PlantStepper:
                     if t_log >= self._show_at:
                         self._show_at = self._view.show(t_log, s)  # type: ignore[union-attr]
                 if observer is not None and self.stop_reason is None:
-                    self.stop_reason = observer(next_grid, s)
+                    self.stop_reason = observer(next_grid - start, s)
                     if self.stop_reason is not None:
                         self.stop_ns = next_grid
             else:

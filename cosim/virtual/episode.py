@@ -13,6 +13,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from cosim.devices.nodes import SimulatedDrive, SimulatedEncoder
 from cosim.plant.fmu_build import sha256
@@ -27,6 +28,9 @@ from rig.logs.run_meta import START_EPOCH_KEY, library_versions
 from rig.logs.writer import RunLogWriter
 from rig.plant_params import PlantParams
 from rig.rig_config import NS, ControllerConfig, RigConfig, seconds_to_ns
+
+if TYPE_CHECKING:  # the bring-up (and the canopen library) only for the runs that ask
+    from cosim.virtual.bringup import VirtualBringup
 
 DEG = math.pi / 180
 PRUNED = "pruned: the ISE passed its bound"
@@ -103,6 +107,7 @@ class EpisodeResult:
     log_path: str | None = None
     safety: dict[str, object] = field(default_factory=dict)  # rig.control.supervision
     pruned: bool = False  # stopped when the ISE passed ``ise_bound`` (run_episode)
+    bringup: dict[str, object] | None = None  # run_episode's bring-up: what it did, when
 
     def as_dict(self) -> dict[str, object]:
         return asdict(self)
@@ -180,8 +185,15 @@ def run_episode(cfg: EpisodeConfig, *, plant: Plant | None = None, log_path: Pat
                 chunk_size: int = 64 * 1024, measure_delay: bool = True,
                 controller_node: ControllerNode | None = None,
                 start_epoch_ns: int | None = None,
-                ise_bound: float | None = None) -> EpisodeResult:
+                ise_bound: float | None = None,
+                bringup: VirtualBringup | None = None) -> EpisodeResult:
     """Run one episode; with ``log_path``, log every frame, signal and plant state to MCAP.
+
+    With ``bringup``, the devices are first brought up over SDO as ``dip-rig control`` does
+    (cosim.virtual.bringup, logged like every frame); the controller and the plant then start
+    on the devices' timer grid after it (the log's ``plant_start``), and the episode's times
+    (duration, fall time) count from there. Without (the tuner's episodes), the devices run
+    on their configured defaults, which are what the bring-up writes.
 
     With ``ise_bound``, the episode stops at the first plant step whose running ISE exceeds it
     (unless a fall ends it there): the result is then ``pruned``, its ``ise`` the ISE so far.
@@ -217,12 +229,21 @@ def run_episode(cfg: EpisodeConfig, *, plant: Plant | None = None, log_path: Pat
             drive = SimulatedDrive(cfg.rig, master)
             devices = [drive, SimulatedEncoder(cfg.rig, master, upper=False),
                        SimulatedEncoder(cfg.rig, master, upper=True), controller]
-            nodes, faults = with_faults(devices, cfg.rig)
-            master.add_nodes(nodes)
-            started = time.perf_counter()
-            stats = master.run(seconds_to_ns(cfg.duration_s, "duration"))
+            nodes, faults = with_faults(devices, cfg.rig, held=bringup is not None)
+            brought_up = None
+            if bringup is not None:  # the devices first; the controller (and faults) after
+                master.add_nodes(nodes[:3])
+                brought_up = _bring_up(master, cfg.rig, bringup, log)
+                if faults is not None:
+                    faults.begin(master.now)
+                master.add_nodes(nodes[3:])
+            else:
+                master.add_nodes(nodes)
+            started = time.perf_counter()  # the real-time factor: the loop's
+            stats = master.run(master.now + seconds_to_ns(cfg.duration_s, "duration"))
             wall = time.perf_counter() - started
             result = episode_result(cfg, stats, watch, wall, controller.summary(), drive.summary())
+            result.bringup = brought_up
             if result.fell and master.events is not None and stats.stop_ns is not None:
                 master.events.event(stats.stop_ns, "plant", "fall", {"reason": stats.stop_reason})
             result.safety = safety_report({n.name: n.summary() for n in devices}, drive.applied,
@@ -245,10 +266,28 @@ def run_episode(cfg: EpisodeConfig, *, plant: Plant | None = None, log_path: Pat
                 log.close({"error": "the run ended with an exception"})
 
 
+def _bring_up(master: VirtualTimeMaster, rig: RigConfig, options: VirtualBringup,
+              log: RunLogWriter | None) -> dict[str, object]:
+    """The bring-up on ``master``; its report (what was written, when the loop starts)."""
+    from cosim.virtual.bringup import bring_up_virtual
+
+    began = time.perf_counter()
+    report, start_ns = bring_up_virtual(master, rig, options)
+    if report.scaling is not None and report.scaling != rig.scaling:
+        raise ConfigError("the simulated drive reported another scaling than the rig's: "
+                          f"{'; '.join(report.adopted)}")
+    if log is not None:
+        log.metadata("plant_start", {"origin_ns": str(start_ns)})
+    return {**report.as_dict(), "loop_start_s": start_ns / NS,
+            "wall_time_s": time.perf_counter() - began}
+
+
 def episode_result(cfg: PlantRunConfig, stats: RunStats, watch: EpisodeWatch, wall: float,
                    controller: dict[str, object], drive: dict[str, object]) -> EpisodeResult:
-    """Judge a run from its stats and watch; ``wall`` in s, the summaries of the nodes."""
-    sim = stats.end_ns * 1e-9
+    """Judge a run from its stats and watch; ``wall`` in s, the summaries of the nodes.
+    Times count from the plant's start (``stats.plant_start_ns``: after a bring-up)."""
+    start = stats.plant_start_ns
+    sim = (stats.end_ns - start) * 1e-9
     pruned = stats.stop_reason == PRUNED
     fell = stats.stop_reason is not None and not pruned
     hold = cfg.hold_angle_deg * DEG
@@ -258,11 +297,11 @@ def episode_result(cfg: PlantRunConfig, stats: RunStats, watch: EpisodeWatch, wa
                   and tail[2] < hold and tail[0] < cfg.hold_cart_m)
     return EpisodeResult(
         stabilized=stabilized, fell=fell,
-        fall_time_s=(stats.stop_ns if stats.stop_ns is not None else stats.end_ns) * 1e-9
-        if fell else None,
+        fall_time_s=((stats.stop_ns if stats.stop_ns is not None else stats.end_ns) - start)
+        * 1e-9 if fell else None,
         stop_reason=stats.stop_reason, ise=watch.ise,
         max_theta1_deg=watch.peak[1] / DEG, max_theta2_deg=watch.peak[2] / DEG,
         max_cart_m=watch.peak[0], sim_time_s=sim, wall_time_s=wall,
         real_time_factor=sim / wall if wall > 0 else float("inf"), frames=stats.frames,
-        bus_load=stats.bus_busy_ns / stats.end_ns if stats.end_ns else 0.0,
+        bus_load=stats.bus_busy_ns / (stats.end_ns - start) if stats.end_ns > start else 0.0,
         controller=controller, drive=drive, pruned=pruned)

@@ -7,7 +7,11 @@ the sensors, a command that changes the force), the master first steps it exactl
 instant. So a transport delay on the bus reaches the plant to the nanosecond, not rounded to
 the plant step.
 
-Call sequence: ``VirtualTimeMaster(...)`` -> ``run(end_ns)`` once -> read ``stats``.
+Call sequence: ``VirtualTimeMaster(...)`` -> ``add_nodes(...)`` -> ``run(end_ns)`` once -> read
+``stats``. Before ``run``, ``start_nodes`` and ``run_until`` may run what comes before the
+plant (the CANopen bring-up: frames and timers only, the plant held at its start state), and
+``add_nodes`` / ``remove_node`` change the nodes between them; ``run`` starts the nodes not
+started yet and the plant, at the time it is called.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from cosim.virtual.bus import VirtualCanBus
 from rig.bus.delivery import Delivery
 from rig.bus.frames import Frame
 from rig.bus.node import Node
+from rig.errors import ConfigError
 from rig.logs.events import EventLog
 from rig.logs.writer import RunLogWriter
 from rig.rig_config import RigConfig
@@ -41,6 +46,7 @@ class RunStats:
     max_bus_queue: int = 0
     stop_reason: str | None = None
     stop_ns: int | None = None  # when the stop reason was found (the fall time), ns
+    plant_start_ns: int = 0  # when the plant started (after a bring-up), ns
 
 
 class _Port:
@@ -84,11 +90,15 @@ class VirtualTimeMaster:
         self.bus = VirtualCanBus(rig, self.schedule)
         self.bus.deliver = self._deliver
         self._nodes: list[Node] = []
+        self._unstarted: list[Node] = []
         self._delivery = Delivery(())  # rig.bus.delivery: the one rule of both clocks
         self._step = rig.plant_step_ns
-        self._stepper = PlantStepper(plant, self._step, log=log, observer=observer)
-        # Steps the FMU to exactly t_ns: whole grid steps, then the part step to t_ns.
-        self._advance_plant = self._stepper.advance
+        self._observer = observer
+        self._stepper: PlantStepper | None = None  # made when the plant starts (run)
+        self._force = 0.0  # set before the plant started
+        # Steps the FMU to exactly t_ns: whole grid steps, then the part step to t_ns; before
+        # the plant starts, nothing (the plant waits at its start state).
+        self._advance_plant: Callable[[int], None] = lambda t_ns: None
         self.stats = RunStats()
 
     # --- set-up ---------------------------------------------------------------------------
@@ -96,7 +106,35 @@ class VirtualTimeMaster:
         for node in nodes:
             node.attach(_Port(self, node))
             self._nodes.append(node)
+            self._unstarted.append(node)
         self._delivery = Delivery(self._nodes)
+
+    def remove_node(self, node: Node) -> None:
+        """Stop ``node`` now and deliver nothing more to it (its timers still fire)."""
+        if node not in self._unstarted:
+            node.stop(self.now)
+        self._nodes.remove(node)
+        if node in self._unstarted:
+            self._unstarted.remove(node)
+        self._delivery = Delivery(self._nodes)
+
+    def start_nodes(self) -> None:
+        """Start the nodes added since the last start, now."""
+        started, self._unstarted = self._unstarted, []
+        for node in started:
+            node.start(self.now)
+
+    def _start_plant(self) -> PlantStepper:
+        if self.now % self._step:
+            raise ConfigError(f"the plant must start on its grid: {self.now} ns is not a "
+                              f"multiple of the plant step ({self._step} ns)")
+        stepper = PlantStepper(self.plant, self._step, log=self.log, observer=self._observer,
+                               start_ns=self.now)
+        stepper.force = self._force
+        self._stepper = stepper
+        self._advance_plant = stepper.advance
+        self.stats.plant_start_ns = self.now
+        return stepper
 
     def event(self, source: str, kind: str, fields: Mapping[str, object]) -> None:
         """Log an event of a node or layer at the current time (no-op without a log)."""
@@ -114,7 +152,10 @@ class VirtualTimeMaster:
 
     def set_force(self, force_n: float) -> None:
         self._advance_plant(self.now)
-        self._stepper.force = force_n
+        if self._stepper is None:
+            self._force = force_n
+        else:
+            self._stepper.force = force_n
 
     def at_limit(self) -> bool:
         self._advance_plant(self.now)
@@ -126,12 +167,47 @@ class VirtualTimeMaster:
             self.log.frame(frame, tx_ns, rx_ns, sender)
         self._delivery.deliver(frame, sender, rx_ns)
 
+    def run_until(self, done: Callable[[], bool], deadline_ns: int) -> bool:
+        """Before the plant starts: run frames and timers until ``done()`` holds (checked
+        after each event) or every one due before ``deadline_ns`` ran (the clock then stands
+        at the deadline: what is due then is the next run's); whether ``done()`` held. Nodes
+        not started yet start first."""
+        if self._stepper is not None:
+            raise ConfigError("run_until is for what comes before the plant starts")
+        self.start_nodes()
+        while not done():
+            if not self._next_event(deadline_ns):
+                self.now = max(self.now, deadline_ns)
+                return False
+        return True
+
+    def _next_event(self, before_ns: int) -> bool:
+        """Run the next arbitration or event due before ``before_ns``; whether there was."""
+        queue, bus = self._queue, self.bus
+        t = queue[0][0] if queue else before_ns
+        a = bus.arbitrate_at
+        if a is not None and a < t:  # every event up to and at instant a has run
+            if a >= before_ns:
+                return False
+            self.now = a
+            bus.arbitrate(a)
+            return True
+        if t >= before_ns:
+            return False
+        _, _, _, fn, args = heapq.heappop(queue)
+        self.now = t
+        fn(*args)
+        return True
+
     def run(self, end_ns: int) -> RunStats:
-        """Run until ``end_ns`` (or until the stop check says so); returns the stats."""
-        for node in self._nodes:
-            node.start(self.now)
-        queue, stats, stepper, bus = self._queue, self.stats, self._stepper, self.bus
+        """Start the nodes not started yet and the plant, now; run until ``end_ns`` (or
+        until the stop check says so); returns the stats."""
+        self.start_nodes()
+        stepper = self._stepper or self._start_plant()
+        busy_before = self.bus.busy_ns
+        queue, stats, bus = self._queue, self.stats, self.bus
         pop, step, advance = heapq.heappop, self._step, stepper.advance
+        # _next_event with the plant's grid steps, inlined: this loop is every episode's
         while stepper.stop_reason is None:
             t = queue[0][0] if queue else end_ns + 1
             a = bus.arbitrate_at
@@ -162,6 +238,6 @@ class VirtualTimeMaster:
         # frames delivered (and logged): one still in flight at the end is in bus.frames only
         in_flight = sum(1 for event in self._queue if event[3] == self._deliver)
         stats.frames = self.bus.frames - in_flight
-        stats.bus_busy_ns = self.bus.busy_ns
+        stats.bus_busy_ns = self.bus.busy_ns - busy_before  # the plant's run
         stats.max_bus_queue = self.bus.max_queue
         return stats

@@ -205,13 +205,21 @@ def parse_faults(texts: Sequence[str]) -> tuple[FaultSpec, ...]:
 class FaultLayer:
     """The faults of one run and their counts. Build with :func:`with_faults`."""
 
-    def __init__(self, specs: Sequence[FaultSpec], seed: int) -> None:
+    def __init__(self, specs: Sequence[FaultSpec], seed: int, origin_ns: int | None = 0
+                 ) -> None:
         self.specs = tuple(specs)
+        #: When the specs' times count from (run ns); None: not begun, frames pass unharmed
+        #: (a virtual-time run's bring-up, before its loop: see :meth:`begin`).
+        self.origin_ns = origin_ns
         self._rngs = [random.Random(f"{seed}:fault:{i}:{s.text}") for i, s in enumerate(specs)]
         self._frame_specs = [(s, r) for s, r in zip(self.specs, self._rngs, strict=True)
                              if s.kind in _FRAME_KINDS]
         self.counts: dict[str, int] = {}
         self.injector = _Injector(self)
+
+    def begin(self, origin_ns: int) -> None:
+        """Make the faults act from now on, their times counted from ``origin_ns``."""
+        self.origin_ns = origin_ns
 
     def summary(self) -> dict[str, object]:
         return {"specs": [s.text for s in self.specs], "injected": dict(self.counts)}
@@ -224,11 +232,15 @@ class FaultLayer:
 
     def outgoing(self, frame: Frame, sender: str, port: NodePort) -> None:
         """A node sends ``frame`` through ``port``: apply the frame faults, then send."""
+        if self.origin_ns is None:
+            port.send(frame)
+            return
         now = port.now_ns()
+        t = now - self.origin_ns  # on the specs' clock
         copies = 1
         delay = 0
         for spec, rng in self._frame_specs:
-            if not spec.active(now) or not spec.matches(frame, sender):
+            if not spec.active(t) or not spec.matches(frame, sender):
                 continue
             if spec.kind == "silence":
                 self._count(spec, frame, sender)
@@ -337,9 +349,10 @@ class _Injector(Node):
         self.port.arm_timer(at_ns, tag)
 
     def start(self, now_ns: int) -> None:
+        origin = self._layer.origin_ns or 0
         for i, spec in enumerate(self._layer.specs):
             if spec.kind in ("spoof", "babble", "fuzz"):
-                self.port.arm_timer(max(now_ns, spec.at_ns), f"inject:{i}")
+                self.port.arm_timer(max(now_ns, origin + spec.at_ns), f"inject:{i}")
 
     def on_timer(self, tag: str, now_ns: int) -> None:
         what, _, key = tag.partition(":")
@@ -349,7 +362,7 @@ class _Injector(Node):
             return
         i = int(key)
         spec, rng = self._layer.specs[i], self._layer._rngs[i]
-        if not spec.active(now_ns):
+        if not spec.active(now_ns - (self._layer.origin_ns or 0)):
             return
         frame = self._make(i, spec, rng)
         self._layer._count(spec, frame, self.name, extended=frame.is_extended,
@@ -384,9 +397,10 @@ class _Injector(Node):
         return self._layer.summary()
 
 
-def with_faults(nodes: Sequence[Node], rig: RigConfig
+def with_faults(nodes: Sequence[Node], rig: RigConfig, *, held: bool = False
                 ) -> tuple[list[Node], FaultLayer | None]:
-    """``nodes`` with ``rig.faults`` applied (the list to run, and the layer), or as they are.
+    """``nodes`` with ``rig.faults`` applied (the list to run, and the layer), or as they are;
+    ``held``: the faults act only once :meth:`FaultLayer.begin` says from when.
 
     Raises ConfigError for a bad spec or a ``node=`` that names no node.
     """
@@ -398,7 +412,7 @@ def with_faults(nodes: Sequence[Node], rig: RigConfig
         if spec.node is not None and spec.node not in names:
             raise ConfigError(f"--fault {spec.text!r}: no node {spec.node!r} "
                               f"(nodes: {', '.join(sorted(names))})")
-    layer = FaultLayer(specs, rig.seed)
+    layer = FaultLayer(specs, rig.seed, None if held else 0)
     return [*(_FaultyNode(n, layer) for n in nodes), layer.injector], layer
 
 

@@ -20,7 +20,10 @@ the checks:
    a real-time loop whose own NMT start starts them: rig.realtime.control_side).
 
 :func:`bring_up_on_bus` runs it on a python-can bus the caller keeps: the library's Network and
-its notifier thread live only for the bring-up.
+its notifier thread live only for the bring-up. How the bring-up waits (for a boot-up, an SDO
+answer, the mode display) is a :class:`BringupClock`: the wall clock, where the library's
+threads deliver the frames, or a virtual-time network (cosim.virtual.bringup) whose waiting
+runs the simulation until the frame is there.
 
 Errors (:class:`BringupError`): a missing required object (named), a wrong profile, no CST, an
 SDO abort (object, value, abort code) or timeout: one line each, and no node is started.
@@ -36,7 +39,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from fractions import Fraction
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 from rig.canopen.protocol import (
     DRIVE_EDS_PATH,
@@ -75,6 +78,38 @@ REQUIRED = {
 OPTIONAL = {"drive": {0x608F: "position encoder resolution", 0x6091: "gear ratio",
                       0x605A: "quick stop option code", 0x6007: "abort connection option code"},
             "encoder": {0x6001: "measuring units per revolution"}}
+
+
+class BringupClock(Protocol):
+    """How the bring-up waits. Seconds."""
+
+    def monotonic(self) -> float:
+        """Now."""
+
+    def wait(self, event: threading.Event, timeout_s: float) -> bool:
+        """Until ``event`` is set or ``timeout_s`` passed; whether it is set."""
+
+    def sleep(self, seconds: float) -> None:
+        """Let ``seconds`` pass."""
+
+    def sdo_client_timeout(self, timeout_s: float) -> float:
+        """The SDO client's own wait for an answer, for answers due within ``timeout_s``."""
+
+
+class WallClock:
+    """The bring-up on the wall clock: the library's notifier thread delivers the frames."""
+
+    def monotonic(self) -> float:
+        return time.monotonic()
+
+    def wait(self, event: threading.Event, timeout_s: float) -> bool:
+        return event.wait(max(0.0, timeout_s))
+
+    def sleep(self, seconds: float) -> None:
+        time.sleep(seconds)
+
+    def sdo_client_timeout(self, timeout_s: float) -> float:
+        return timeout_s
 
 
 class BringupError(RigError):
@@ -371,11 +406,14 @@ def bring_up(network: canopen.Network | None, rig: RigConfig, *,
              eds: dict[int, Path] | None = None, dry_run: bool = False,
              boot_timeout_s: float = 2.0, sdo_timeout_s: float = 0.5,
              mode_timeout_s: float = 1.0, wait_boot: bool = False, start: bool = True,
-             progress: Callable[[str], None] | None = None) -> BringupReport:
+             progress: Callable[[str], None] | None = None,
+             clock: BringupClock | None = None) -> BringupReport:
     """Bring the nodes up on ``network`` (connected); ``dry_run``: plan from the EDS only,
-    touch no bus (``network`` may be None); ``start``: NMT start them at the end.
-    Raises :class:`BringupError`."""
+    touch no bus (``network`` may be None); ``start``: NMT start them at the end; ``clock``:
+    how to wait (default: the wall clock). Raises :class:`BringupError`."""
     import canopen
+
+    clock = clock if clock is not None else WallClock()  # a Network with no nodes is falsy
 
     say = progress or (lambda line: None)
     files = {nid: Path((eds or {}).get(nid) or default_eds(nid)) for nid in node_ids}
@@ -396,14 +434,14 @@ def bring_up(network: canopen.Network | None, rig: RigConfig, *,
         raise BringupError("no bus to bring up on")
     nodes = {nid: _Node(network, nid, files[nid]) for nid in node_ids}
     for n in nodes.values():
-        n.node.sdo.RESPONSE_TIMEOUT = sdo_timeout_s
+        n.node.sdo.RESPONSE_TIMEOUT = clock.sdo_client_timeout(sdo_timeout_s)
     # 1. boot
     if not wait_boot:
         for n in nodes.values():
             network.send_message(0, bytes([NmtCommand.RESET_COMMUNICATION, n.id]))
-    deadline = time.monotonic() + boot_timeout_s
+    deadline = clock.monotonic() + boot_timeout_s
     for n in nodes.values():
-        if not n.booted.wait(max(0.0, deadline - time.monotonic())):
+        if not clock.wait(n.booted, deadline - clock.monotonic()):
             raise BringupError(f"node {n.id}: no boot-up message within {boot_timeout_s:g} s "
                                "(is it powered and on this bus at this bit rate?)")
         say(f"node {n.id}: booted")
@@ -452,13 +490,13 @@ def bring_up(network: canopen.Network | None, rig: RigConfig, *,
             n.write(w)
             r.written.append(asdict(w))
         if n.role == "drive":
-            end = time.monotonic() + mode_timeout_s
+            end = clock.monotonic() + mode_timeout_s
             while (shown := n.read(0x6061)) != CST_MODE:
-                if time.monotonic() > end:
+                if clock.monotonic() > end:
                     raise BringupError(f"node {n.id}: modes of operation display 0x6061 = "
                                        f"{shown}, not {CST_MODE} (CST), {mode_timeout_s:g} s "
                                        "after 0x6060 = 10")
-                time.sleep(0.01)
+                clock.sleep(0.01)
             r.mode_display = shown
         say(f"node {n.id}: configured ({len(r.written)} SDO writes)")
     # 4. start

@@ -117,12 +117,14 @@ def drive_argv(cfg: EpisodeConfig, bus: BusOptions, *, log: Path, clock: tuple[i
 
 
 def control_argv(cfg: EpisodeConfig, bus: BusOptions, *, log: Path, clock: tuple[int, int],
-                 startup_timeout_s: float, rt_priority: int = DEFAULT_PRIORITY) -> list[str]:
+                 startup_timeout_s: float, rt_priority: int = DEFAULT_PRIORITY,
+                 bringup: bool = True) -> list[str]:
     c = cfg.controller
     return ["control", *rig_argv(cfg.rig), *bus_argv(bus),
             "--gains", ",".join(repr(g) for g in c.gains), "--max-force", repr(c.max_force_n),
             "--description", c.description, "--out", str(log), *_clock_argv(clock),
-            "--wait", repr(startup_timeout_s), "--force", "--rt-priority", str(rt_priority)]
+            "--wait", repr(startup_timeout_s), "--force", "--rt-priority", str(rt_priority),
+            *([] if bringup else ["--no-bringup"])]
 
 
 # --- supervision ---------------------------------------------------------------------------
@@ -254,9 +256,11 @@ def _side_summary(path: Path) -> dict[str, Any] | None:
 
 def run_realtime_processes(cfg: EpisodeConfig, bus: BusOptions, out: Path, *,
                            startup_timeout_s: float = 60.0,
-                           rt_priority: int = DEFAULT_PRIORITY) -> RealtimeRun:
+                           rt_priority: int = DEFAULT_PRIORITY,
+                           bringup: bool = True) -> RealtimeRun:
     """Run ``cfg`` on ``bus`` as two processes; merge their logs into ``out``. The sides ask
-    for SCHED_FIFO ``rt_priority`` and locked memory (0: ordinary processes)."""
+    for SCHED_FIFO ``rt_priority`` and locked memory (0: ordinary processes); ``bringup``:
+    the control side brings the devices up over SDO first."""
     from rig.logs.loop_delay import measure_loop_delays
     from rig.logs.merge import merge_logs
 
@@ -278,7 +282,7 @@ def run_realtime_processes(cfg: EpisodeConfig, bus: BusOptions, out: Path, *,
                                  startup_timeout_s=startup_timeout_s, rt_priority=rt_priority),
              "control": control_argv(cfg, bus, log=logs["control"], clock=clock,
                                      startup_timeout_s=startup_timeout_s,
-                                     rt_priority=rt_priority)}
+                                     rt_priority=rt_priority, bringup=bringup)}
     notes: list[str] = []
     try:
         codes, interrupted = _supervise(argvs, ready, startup_timeout_s, cfg.duration_s + 10.0,

@@ -240,7 +240,8 @@ def simulate_realtime(args: argparse.Namespace, cfg: Any, log_path: Path | None)
     with tempfile.TemporaryDirectory() as tmp:
         out = log_path or Path(tmp) / "run.mcap"
         run = run_realtime_processes(cfg, bus, out, startup_timeout_s=args.wait,
-                                     rt_priority=args.rt_priority)
+                                     rt_priority=args.rt_priority,
+                                     bringup=not args.no_bringup)
         summary = dict(run.summary)
         if log_path is None:
             summary["log_path"] = None

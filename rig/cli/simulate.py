@@ -43,6 +43,11 @@ def add_parsers(sub: Any) -> None:
                         "still crosses the bus (netem delays it on a vcan), and a machine with "
                         "one slow CPU (User-Mode Linux) keeps up better; the only way on "
                         "python-can's virtual bus")
+    p.add_argument("--no-bringup", action="store_true",
+                   help="skip the CANopen bring-up before the loop (as dip-rig control does it: "
+                        "SDO configuration of the drive and encoders, logged with the run): "
+                        "the devices run on their defaults, which are what it writes; the "
+                        "loop then starts at t = 0 (with --one-process there is none)")
     add_rt_priority_argument(p)
     p.add_argument("--wait", type=float, default=60.0, metavar="SECONDS",
                    help="with --realtime: how long a side may take to start")
@@ -82,8 +87,12 @@ def _simulate(args: argparse.Namespace) -> int:
 
         def progress(t: float) -> None:
             bar.update(round(t - bar.n, 1))
+    bringup = None
+    if not args.no_bringup:
+        from cosim.virtual.bringup import VirtualBringup
+        bringup = VirtualBringup()
     try:
-        result = run_episode(cfg, log_path=log_path, on_progress=progress)
+        result = run_episode(cfg, log_path=log_path, on_progress=progress, bringup=bringup)
     finally:
         if bar is not None:
             bar.close()

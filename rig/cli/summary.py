@@ -12,6 +12,12 @@ def print_summary(s: dict[str, Any], cfg: Any) -> None:
     print(f"Controller: {cfg.controller.description}; command delay "
           f"{cfg.rig.command_delay_ns / 1e6:g} ms, feedback delay "
           f"{cfg.rig.feedback_delay_ns / 1e6:g} ms")
+    bringup = s.get("bringup")
+    if bringup:
+        writes = sum(len(d["written"]) for d in bringup["devices"])
+        print(f"CANopen bring-up: {len(bringup['devices'])} devices checked and configured "
+              f"over SDO ({writes} writes), logged; the loop starts at "
+              f"t = {bringup['loop_start_s']:.3f} s of the log")
     print(f"Result: {outcome} over {s['sim_time_s']:.2f} s")
     print(f"  ISE {s['ise']:.5g}   max |theta1| {s['max_theta1_deg']:.2f} deg   "
           f"max |theta2| {s['max_theta2_deg']:.2f} deg   max |x| {s['max_cart_m']:.3f} m")
@@ -23,13 +29,14 @@ def print_summary(s: dict[str, Any], cfg: Any) -> None:
               f"{ld['feedback']['median_s'] * 1e3:.3f} ms")
     print(f"  {s['frames']} frames, bus load {s['bus_load'] * 100:.1f} %, "
           f"real-time factor {s['real_time_factor']:.1f}x")
-    print_safety(s.get("safety") or {})
+    print_safety(s.get("safety") or {}, bringup["loop_start_s"] if bringup else 0.0)
     if s["log_path"]:
         print(f"Log: {s['log_path']}")
 
 
-def print_safety(safety: dict[str, Any]) -> None:
-    """What went wrong and how the rig answered (rig.control.supervision.safety_report)."""
+def print_safety(safety: dict[str, Any], loop_start_s: float = 0.0) -> None:
+    """What went wrong and how the rig answered (rig.control.supervision.safety_report);
+    times from the loop's start (``loop_start_s`` of the log's clock)."""
     if not safety:
         return
     injected = safety.get("faults", {}).get("injected", {})
@@ -43,7 +50,8 @@ def print_safety(safety: dict[str, Any]) -> None:
             print(f"  {label} {node}: " + ", ".join(f"{c} x{n}" for c, n in codes.items()))
     for node, stops in safety.get("safe_stops", {}).items():
         for stop in stops:
-            print(f"  safe stop by {node} at {stop['t_ns'] * 1e-9:.3f} s: {stop['cause']} "
+            print(f"  safe stop by {node} at {stop['t_ns'] * 1e-9 - loop_start_s:.3f} s: "
+                  f"{stop['cause']} "
                   f"({stop['periods']:.1f} control periods after it began)")
     print(f"  commands applied by the drive that the controller did not send: "
           f"{safety.get('forged_commands', 0)}")

@@ -261,13 +261,12 @@ def check_node(path: PathLike, node: Node, *, wall_clock: bool) -> CheckReport:
     than any recorded one), so recorded tail frames must be among the node's, and the node's
     tail frames the log lacks count as in flight.
     """
-    frames: Iterable[TimedFrame] = read_frames(path)
-    start: int | None = None
+    frames = list(read_frames(path))
     if wall_clock:  # logged as each process saw them; handled in time order
-        frames = sorted(frames, key=lambda tf: tf.rx_ns)
-        # the node's process started on its own (after the other side, say): with its first
-        # frame, which it sends as it starts
-        start = min((tf.tx_ns for tf in frames if tf.sender == node.name), default=None)
+        frames.sort(key=lambda tf: tf.rx_ns)
+    # The node started with its first frame, which it sends as it starts: its process started
+    # on its own (after the other side, say), or after a bring-up (a virtual-time run's).
+    start = min((tf.tx_ns for tf in frames if tf.sender == node.name), default=None)
     port, recorded, fed, last_rx, longest = rerun_node(node, frames, path, start)
     # A wall-clock run's nodes stop when its runner does (the other side's end, say): at the
     # event that stopped it, as its summary says (older logs: the node's own last frame).
