@@ -35,7 +35,7 @@ so is one they send that the log lacks, but at its end (in flight when the log e
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from cosim.devices.nodes import SimulatedDrive, SimulatedEncoder
@@ -43,7 +43,7 @@ from cosim.plant.fmu_plant import Plant, plant_for
 from cosim.plant.resim import FrameFeed
 from cosim.virtual.master import VirtualTimeMaster
 from rig.bus.frames import Frame, TimedFrame
-from rig.bus.node import Node, NodePort
+from rig.bus.node import Interposed, Node, NodePort
 from rig.canopen.cia402 import State, state_from_statusword
 from rig.canopen.protocol import (
     CobId,
@@ -281,9 +281,13 @@ class _Compare:
         self.unlogged: list[tuple[int, int]] = []  # (CAN ID, SYNC ns) of ones the log lacks
         self.lag_ns = 0  # the longest a logged frame came after its SYNC
 
-    def sent(self, frame: Frame, sync_ns: int) -> None:
-        if frame.can_id not in self._by_id or frame.is_extended:
-            return
+    def tap(self, frame: Frame, port: NodePort) -> None:
+        """A device sends ``frame`` (at the SYNC it answers, for a TPDO): compare, send."""
+        port.send(frame)  # to nobody: no node here listens to the devices
+        if frame.can_id in self._by_id and not frame.is_extended:
+            self._sent(frame, port.now_ns())
+
+    def _sent(self, frame: Frame, sync_ns: int) -> None:
         logged = self._logged.take(frame.can_id, sync_ns)
         if logged is None:
             self.unlogged.append((frame.can_id, sync_ns))
@@ -304,55 +308,6 @@ class _Compare:
                 agreement.add(int(got[0] != want[0]), sync_ns)
             else:
                 agreement.add(abs(got[place] - want[place]), sync_ns)  # type: ignore[operator]
-
-
-class _TapPort:
-    """A device's port that shows each frame it sends to ``tap`` (with the time: the SYNC's
-    that a TPDO answers) before sending it."""
-
-    def __init__(self, inner: NodePort, tap: Callable[[Frame, int], None]) -> None:
-        self._inner, self._tap = inner, tap
-
-    def send(self, frame: Frame) -> None:
-        self._tap(frame, self._inner.now_ns())
-        self._inner.send(frame)
-
-    def arm_timer(self, at_ns: int, tag: str) -> None:
-        self._inner.arm_timer(at_ns, tag)
-
-    def now_ns(self) -> int:
-        return self._inner.now_ns()
-
-    def record(self, topic: str, values: Mapping[str, float]) -> None:
-        self._inner.record(topic, values)
-
-    def event(self, source: str, kind: str, fields: Mapping[str, object]) -> None:
-        self._inner.event(source, kind, fields)
-
-
-class _Tapped(Node):
-    """``inner`` as it is, its sends shown to ``tap``."""
-
-    def __init__(self, inner: Node, tap: Callable[[Frame, int], None]) -> None:
-        super().__init__()
-        self.inner, self._tap = inner, tap
-        self.name, self.accepts, self.remote_ok = inner.name, inner.accepts, inner.remote_ok
-
-    def attach(self, port: NodePort) -> None:
-        super().attach(port)
-        self.inner.attach(_TapPort(port, self._tap))
-
-    def start(self, now_ns: int) -> None:
-        self.inner.start(now_ns)
-
-    def deliver(self, frame: Frame, now_ns: int) -> None:
-        self.inner.deliver(frame, now_ns)
-
-    def on_timer(self, tag: str, now_ns: int) -> None:
-        self.inner.on_timer(tag, now_ns)
-
-    def stop(self, now_ns: int) -> None:
-        self.inner.stop(now_ns)
 
 
 class _LoggedFeedback:
@@ -435,7 +390,7 @@ def resimulate_feedback(path: PathLike, *, plant: Plant | None = None,
         restart = _Restart(master, plant, params, rig, devices, logged, horizon_ns)
         compare = _Compare(logged, restart, signals)
         # the restart sees each SYNC before the devices; what they send goes nowhere
-        master.add_nodes([restart, *(_Tapped(d, compare.sent) for d in devices)])
+        master.add_nodes([restart, *(Interposed(d, compare.tap) for d in devices)])
         wanted = frozenset().union(*(d.accepts for d in devices))
         FrameFeed(master, iter(frames), wanted).next()
         end = frames[-1].rx_ns

@@ -34,12 +34,12 @@ the frame faults to frames with one of those IDs / from that node (default: all)
 from __future__ import annotations
 
 import random
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Final, Literal, get_args
 
 from rig.bus.frames import Frame
-from rig.bus.node import Node, NodePort
+from rig.bus.node import Interposed, Node, NodePort, SendHook
 from rig.canopen.protocol import CobId
 from rig.errors import ConfigError
 from rig.rig_config import NS, RigConfig, seconds_to_ns
@@ -230,6 +230,10 @@ class FaultLayer:
             "spec": spec.text, "can_id": frame.can_id, "sender": sender,
             "data": frame.data.hex(), **more})
 
+    def hook(self, sender: str) -> SendHook:
+        """The layer in the send path of node ``sender`` (rig.bus.node.Interposed)."""
+        return lambda frame, port: self.outgoing(frame, sender, port)
+
     def outgoing(self, frame: Frame, sender: str, port: NodePort) -> None:
         """A node sends ``frame`` through ``port``: apply the frame faults, then send."""
         if self.origin_ns is None:
@@ -273,58 +277,6 @@ class FaultLayer:
                 self.injector.later(now + delay, frame, port)
             else:
                 port.send(frame)
-
-
-class _FaultyPort:
-    """A node's port with the layer in its send path."""
-
-    __slots__ = ("_inner", "_layer", "_name")
-
-    def __init__(self, inner: NodePort, layer: FaultLayer, name: str) -> None:
-        self._inner, self._layer, self._name = inner, layer, name
-
-    def send(self, frame: Frame) -> None:
-        self._layer.outgoing(frame, self._name, self._inner)
-
-    def arm_timer(self, at_ns: int, tag: str) -> None:
-        self._inner.arm_timer(at_ns, tag)
-
-    def now_ns(self) -> int:
-        return self._inner.now_ns()
-
-    def record(self, topic: str, values: Mapping[str, float]) -> None:
-        self._inner.record(topic, values)
-
-    def event(self, source: str, kind: str, fields: Mapping[str, object]) -> None:
-        self._inner.event(source, kind, fields)
-
-
-class _FaultyNode(Node):
-    """Runs ``inner`` unchanged, its sends through the layer."""
-
-    def __init__(self, inner: Node, layer: FaultLayer) -> None:
-        super().__init__()
-        self.inner, self._layer = inner, layer
-        self.name, self.accepts, self.remote_ok = inner.name, inner.accepts, inner.remote_ok
-
-    def attach(self, port: NodePort) -> None:
-        super().attach(port)
-        self.inner.attach(_FaultyPort(port, self._layer, self.inner.name))
-
-    def start(self, now_ns: int) -> None:
-        self.inner.start(now_ns)
-
-    def deliver(self, frame: Frame, now_ns: int) -> None:
-        self.inner.deliver(frame, now_ns)
-
-    def on_timer(self, tag: str, now_ns: int) -> None:
-        self.inner.on_timer(tag, now_ns)
-
-    def stop(self, now_ns: int) -> None:
-        self.inner.stop(now_ns)
-
-    def summary(self) -> dict[str, object]:
-        return self.inner.summary()
 
 
 _FUZZ_OTHER_SHARE: Final = 0.3  # of fuzz frames on IDs the rig does not use
@@ -413,7 +365,7 @@ def with_faults(nodes: Sequence[Node], rig: RigConfig, *, held: bool = False
             raise ConfigError(f"--fault {spec.text!r}: no node {spec.node!r} "
                               f"(nodes: {', '.join(sorted(names))})")
     layer = FaultLayer(specs, rig.seed, None if held else 0)
-    return [*(_FaultyNode(n, layer) for n in nodes), layer.injector], layer
+    return [*(Interposed(n, layer.hook(n.name)) for n in nodes), layer.injector], layer
 
 
 __all__ = ["KINDS", "FaultLayer", "FaultSpec", "parse_fault", "parse_faults",

@@ -24,7 +24,7 @@ Acceptance keys: a standard (11-bit) frame's key is its ID, an extended (29-bit)
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Protocol
 
 from rig.bus.frames import Frame
@@ -125,3 +125,61 @@ class Node:
     def summary(self) -> dict[str, object]:
         """Counters worth reporting after the run."""
         return {}
+
+
+#: What a layer between a node and the bus does with a frame the node sends: given the frame
+#: and the port it would have gone through, it may send it, change it, hold it or drop it.
+SendHook = Callable[[Frame, NodePort], None]
+
+
+class _HookedPort:
+    """A node's port with a :data:`SendHook` in its send path."""
+
+    __slots__ = ("_hook", "_inner")
+
+    def __init__(self, inner: NodePort, hook: SendHook) -> None:
+        self._inner, self._hook = inner, hook
+
+    def send(self, frame: Frame) -> None:
+        self._hook(frame, self._inner)
+
+    def arm_timer(self, at_ns: int, tag: str) -> None:
+        self._inner.arm_timer(at_ns, tag)
+
+    def now_ns(self) -> int:
+        return self._inner.now_ns()
+
+    def record(self, topic: str, values: Mapping[str, float]) -> None:
+        self._inner.record(topic, values)
+
+    def event(self, source: str, kind: str, fields: Mapping[str, object]) -> None:
+        self._inner.event(source, kind, fields)
+
+
+class Interposed(Node):
+    """Runs ``inner`` unchanged, but what it sends goes through ``hook`` (a fault layer, a
+    re-simulation's tap); its name, filters and summary are ``inner``'s."""
+
+    def __init__(self, inner: Node, hook: SendHook) -> None:
+        super().__init__()
+        self.inner, self._hook = inner, hook
+        self.name, self.accepts, self.remote_ok = inner.name, inner.accepts, inner.remote_ok
+
+    def attach(self, port: NodePort) -> None:
+        super().attach(port)
+        self.inner.attach(_HookedPort(port, self._hook))
+
+    def start(self, now_ns: int) -> None:
+        self.inner.start(now_ns)
+
+    def deliver(self, frame: Frame, now_ns: int) -> None:
+        self.inner.deliver(frame, now_ns)
+
+    def on_timer(self, tag: str, now_ns: int) -> None:
+        self.inner.on_timer(tag, now_ns)
+
+    def stop(self, now_ns: int) -> None:
+        self.inner.stop(now_ns)
+
+    def summary(self) -> dict[str, object]:
+        return self.inner.summary()
