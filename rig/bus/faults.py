@@ -34,12 +34,12 @@ the frame faults to frames with one of those IDs / from that node (default: all)
 from __future__ import annotations
 
 import random
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Final, Literal, get_args
 
 from rig.bus.frames import Frame
-from rig.bus.node import Node, NodePort
+from rig.bus.node import Interposed, Node, NodePort, SendHook
 from rig.canopen.protocol import CobId
 from rig.errors import ConfigError
 from rig.rig_config import NS, RigConfig, seconds_to_ns
@@ -205,13 +205,21 @@ def parse_faults(texts: Sequence[str]) -> tuple[FaultSpec, ...]:
 class FaultLayer:
     """The faults of one run and their counts. Build with :func:`with_faults`."""
 
-    def __init__(self, specs: Sequence[FaultSpec], seed: int) -> None:
+    def __init__(self, specs: Sequence[FaultSpec], seed: int, origin_ns: int | None = 0
+                 ) -> None:
         self.specs = tuple(specs)
+        #: When the specs' times count from (run ns); None: not begun, frames pass unharmed
+        #: (a virtual-time run's bring-up, before its loop: see :meth:`begin`).
+        self.origin_ns = origin_ns
         self._rngs = [random.Random(f"{seed}:fault:{i}:{s.text}") for i, s in enumerate(specs)]
         self._frame_specs = [(s, r) for s, r in zip(self.specs, self._rngs, strict=True)
                              if s.kind in _FRAME_KINDS]
         self.counts: dict[str, int] = {}
         self.injector = _Injector(self)
+
+    def begin(self, origin_ns: int) -> None:
+        """Make the faults act from now on, their times counted from ``origin_ns``."""
+        self.origin_ns = origin_ns
 
     def summary(self) -> dict[str, object]:
         return {"specs": [s.text for s in self.specs], "injected": dict(self.counts)}
@@ -222,13 +230,21 @@ class FaultLayer:
             "spec": spec.text, "can_id": frame.can_id, "sender": sender,
             "data": frame.data.hex(), **more})
 
+    def hook(self, sender: str) -> SendHook:
+        """The layer in the send path of node ``sender`` (rig.bus.node.Interposed)."""
+        return lambda frame, port: self.outgoing(frame, sender, port)
+
     def outgoing(self, frame: Frame, sender: str, port: NodePort) -> None:
         """A node sends ``frame`` through ``port``: apply the frame faults, then send."""
+        if self.origin_ns is None:
+            port.send(frame)
+            return
         now = port.now_ns()
+        t = now - self.origin_ns  # on the specs' clock
         copies = 1
         delay = 0
         for spec, rng in self._frame_specs:
-            if not spec.active(now) or not spec.matches(frame, sender):
+            if not spec.active(t) or not spec.matches(frame, sender):
                 continue
             if spec.kind == "silence":
                 self._count(spec, frame, sender)
@@ -263,58 +279,6 @@ class FaultLayer:
                 port.send(frame)
 
 
-class _FaultyPort:
-    """A node's port with the layer in its send path."""
-
-    __slots__ = ("_inner", "_layer", "_name")
-
-    def __init__(self, inner: NodePort, layer: FaultLayer, name: str) -> None:
-        self._inner, self._layer, self._name = inner, layer, name
-
-    def send(self, frame: Frame) -> None:
-        self._layer.outgoing(frame, self._name, self._inner)
-
-    def arm_timer(self, at_ns: int, tag: str) -> None:
-        self._inner.arm_timer(at_ns, tag)
-
-    def now_ns(self) -> int:
-        return self._inner.now_ns()
-
-    def record(self, topic: str, values: Mapping[str, float]) -> None:
-        self._inner.record(topic, values)
-
-    def event(self, source: str, kind: str, fields: Mapping[str, object]) -> None:
-        self._inner.event(source, kind, fields)
-
-
-class _FaultyNode(Node):
-    """Runs ``inner`` unchanged, its sends through the layer."""
-
-    def __init__(self, inner: Node, layer: FaultLayer) -> None:
-        super().__init__()
-        self.inner, self._layer = inner, layer
-        self.name, self.accepts, self.remote_ok = inner.name, inner.accepts, inner.remote_ok
-
-    def attach(self, port: NodePort) -> None:
-        super().attach(port)
-        self.inner.attach(_FaultyPort(port, self._layer, self.inner.name))
-
-    def start(self, now_ns: int) -> None:
-        self.inner.start(now_ns)
-
-    def deliver(self, frame: Frame, now_ns: int) -> None:
-        self.inner.deliver(frame, now_ns)
-
-    def on_timer(self, tag: str, now_ns: int) -> None:
-        self.inner.on_timer(tag, now_ns)
-
-    def stop(self, now_ns: int) -> None:
-        self.inner.stop(now_ns)
-
-    def summary(self) -> dict[str, object]:
-        return self.inner.summary()
-
-
 _FUZZ_OTHER_SHARE: Final = 0.3  # of fuzz frames on IDs the rig does not use
 
 
@@ -337,9 +301,10 @@ class _Injector(Node):
         self.port.arm_timer(at_ns, tag)
 
     def start(self, now_ns: int) -> None:
+        origin = self._layer.origin_ns or 0
         for i, spec in enumerate(self._layer.specs):
             if spec.kind in ("spoof", "babble", "fuzz"):
-                self.port.arm_timer(max(now_ns, spec.at_ns), f"inject:{i}")
+                self.port.arm_timer(max(now_ns, origin + spec.at_ns), f"inject:{i}")
 
     def on_timer(self, tag: str, now_ns: int) -> None:
         what, _, key = tag.partition(":")
@@ -349,7 +314,7 @@ class _Injector(Node):
             return
         i = int(key)
         spec, rng = self._layer.specs[i], self._layer._rngs[i]
-        if not spec.active(now_ns):
+        if not spec.active(now_ns - (self._layer.origin_ns or 0)):
             return
         frame = self._make(i, spec, rng)
         self._layer._count(spec, frame, self.name, extended=frame.is_extended,
@@ -384,9 +349,10 @@ class _Injector(Node):
         return self._layer.summary()
 
 
-def with_faults(nodes: Sequence[Node], rig: RigConfig
+def with_faults(nodes: Sequence[Node], rig: RigConfig, *, held: bool = False
                 ) -> tuple[list[Node], FaultLayer | None]:
-    """``nodes`` with ``rig.faults`` applied (the list to run, and the layer), or as they are.
+    """``nodes`` with ``rig.faults`` applied (the list to run, and the layer), or as they are;
+    ``held``: the faults act only once :meth:`FaultLayer.begin` says from when.
 
     Raises ConfigError for a bad spec or a ``node=`` that names no node.
     """
@@ -398,8 +364,8 @@ def with_faults(nodes: Sequence[Node], rig: RigConfig
         if spec.node is not None and spec.node not in names:
             raise ConfigError(f"--fault {spec.text!r}: no node {spec.node!r} "
                               f"(nodes: {', '.join(sorted(names))})")
-    layer = FaultLayer(specs, rig.seed)
-    return [*(_FaultyNode(n, layer) for n in nodes), layer.injector], layer
+    layer = FaultLayer(specs, rig.seed, None if held else 0)
+    return [*(Interposed(n, layer.hook(n.name)) for n in nodes), layer.injector], layer
 
 
 __all__ = ["KINDS", "FaultLayer", "FaultSpec", "parse_fault", "parse_faults",
