@@ -32,7 +32,7 @@ from canopen.sdo import SdoAbortedError, SdoServer
 
 from rig.bus.frames import Frame
 from rig.bus.node import Node, NodePort
-from rig.canopen.protocol import NmtState
+from rig.canopen.protocol import SDO_RX_BASE, SDO_TX_BASE, NmtState
 from rig.errors import FrameLengthError, ProtocolError
 
 Key = tuple[int, int]
@@ -43,8 +43,6 @@ WriteHook = Callable[[int], None]  # the decoded value; raise SdoAbortedError to
 #: named tuple's Python-level ``__new__`` (the hot path's one frame per TPDO).
 _new_frame = tuple.__new__
 
-SDO_RX_BASE = 0x600
-SDO_TX_BASE = 0x580
 PDO_INVALID = 1 << 31
 _COB_ID_MASK = 0x7FF  # 11-bit identifiers only (bit 29 = extended is refused)
 _EXTENDED = 1 << 29

@@ -13,7 +13,7 @@ from collections import Counter
 from typing import Protocol
 
 from cosim.devices import device_od
-from cosim.devices.canopen_slave import SDO_RX_BASE, CanOpenSlave
+from cosim.devices.canopen_slave import CanOpenSlave
 from rig.bus.frames import Frame
 from rig.canopen.cia402 import PowerStateMachine, State
 from rig.canopen.protocol import (
@@ -21,6 +21,7 @@ from rig.canopen.protocol import (
     EMCY_BASE,
     ENCODER_EDS_PATH,
     HEARTBEAT_BASE,
+    SDO_RX_BASE,
     CobId,
     EmcyCode,
     NmtCommand,

@@ -34,15 +34,13 @@ from typing import Any
 
 import canopen
 
-from cosim.devices.canopen_slave import SDO_RX_BASE
 from cosim.virtual.master import VirtualTimeMaster
 from rig.bus.frames import Frame
 from rig.bus.node import Node
 from rig.canopen.bringup import BringupReport, bring_up, default_eds
-from rig.canopen.protocol import EMCY_BASE, HEARTBEAT_BASE, NodeId
+from rig.canopen.protocol import EMCY_BASE, HEARTBEAT_BASE, SDO_RX_BASE, SDO_TX_BASE, NodeId
 from rig.rig_config import NS, RigConfig
 
-SDO_TX_BASE = 0x580
 _ABORT = 0x80  # SDO client command specifier 4 (abort transfer), bits 7..5
 DEVICES = (NodeId.DRIVE, NodeId.ENC_LOWER, NodeId.ENC_UPPER)
 

@@ -509,14 +509,16 @@ def bring_up(network: canopen.Network | None, rig: RigConfig, *,
 
 
 def bring_up_on_bus(bus: can.BusABC, rig: RigConfig, *, notifier_cycle_s: float = 0.02,
-                    **options: Any) -> BringupReport:
+                    listeners: Sequence[can.Listener] = (), **options: Any) -> BringupReport:
     """:func:`bring_up` through a ``canopen.Network`` on ``bus``, which stays open and the
     caller's: the network's notifier thread is stopped before this returns (or raises), so
-    nothing else reads the bus and a real-time loop after it has the CPU. ``options``:
-    those of :func:`bring_up`."""
+    nothing else reads the bus and a real-time loop after it has the CPU. ``listeners`` get
+    every frame the network receives (a recorder, say), on the notifier's thread.
+    ``options``: those of :func:`bring_up`."""
     import canopen
 
     network = canopen.Network(bus)
+    network.listeners.extend(listeners)
     network.NOTIFIER_CYCLE = notifier_cycle_s  # its thread notices the stop this soon
     network.connect()
     try:

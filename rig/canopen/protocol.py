@@ -40,6 +40,8 @@ EMCY_BASE: Final = 0x080
 TPDO1_BASE: Final = 0x180
 RPDO1_BASE: Final = 0x200
 TPDO2_BASE: Final = 0x280
+SDO_TX_BASE: Final = 0x580  # server -> client (the device's answers)
+SDO_RX_BASE: Final = 0x600  # client -> server (the master's requests)
 HEARTBEAT_BASE: Final = 0x700
 
 

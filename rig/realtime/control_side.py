@@ -33,10 +33,11 @@ from typing import TYPE_CHECKING, Any
 from rig.bus.config import BusOptions, open_bus
 from rig.bus.delay_stage import DelayStage
 from rig.bus.faults import with_faults
-from rig.bus.frames import Frame
+from rig.bus.frames import FOREIGN, Frame
 from rig.bus.node import Node
 from rig.canopen.protocol import (
     HEARTBEAT_BASE,
+    SDO_RX_BASE,
     CobId,
     NmtCommand,
     NmtState,
@@ -46,6 +47,7 @@ from rig.canopen.protocol import (
 )
 from rig.control.controller import ControllerNode
 from rig.logs.run_meta import library_versions, realtime_fields
+from rig.logs.writer import RunLogWriter
 from rig.realtime.clock import RunClock
 from rig.realtime.priority import enter_realtime
 from rig.realtime.runner import RealTimeRunner, SideOutcome, open_log, stop_on_signals
@@ -71,8 +73,40 @@ class BringupOptions:
     progress: Callable[[str], None] | None = None
 
 
+class BringupRecorder:
+    """A python-can listener that logs the bring-up's frames, as the runner logs the loop's:
+    at their receive time on the run clock (the bus's timestamp), the master's own (NMT and
+    SDO requests: IDs only a master sends, and this process is the master) as sent by
+    ``bringup``, every other as foreign. Runs on the canopen notifier's thread while the main
+    thread waits on SDO answers: the log has no other writer then."""
+
+    SENDER = "bringup"
+
+    def __init__(self, log: RunLogWriter, clock: RunClock) -> None:
+        self._log, self._clock = log, clock
+        self.frames = 0
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.is_error_frame:
+            return
+        frame = Frame.from_message(msg)
+        rx = max(self._clock.from_timestamp(msg.timestamp), 0)
+        own = not frame.is_extended and (frame.can_id == CobId.NMT
+                                         or SDO_RX_BASE < frame.can_id < SDO_RX_BASE + 0x80)
+        self._log.frame(frame, rx, rx, self.SENDER if own else FOREIGN)
+        self.frames += 1
+
+    __call__ = on_message_received  # the rest of python-can's Listener interface
+    def on_error(self, exc: Exception) -> None:
+        """The notifier reports a bus error: the bring-up's SDO timeout says what failed."""
+
+    def stop(self) -> None:
+        """Nothing to release: the log is the run's."""
+
+
 def bring_up_devices(can_bus: can.BusABC, rig: RigConfig, options: BringupOptions,
-                     startup_timeout_s: float) -> tuple[BringupReport, float]:
+                     startup_timeout_s: float, recorder: BringupRecorder | None = None
+                     ) -> tuple[BringupReport, float]:
     """The bring-up on ``can_bus`` (left open, its notifier stopped); the report and its
     seconds. On failure NMT stop goes to all nodes before the error propagates."""
     from rig.canopen.bringup import bring_up_on_bus, default_eds, role_of
@@ -85,7 +119,8 @@ def bring_up_devices(can_bus: can.BusABC, rig: RigConfig, options: BringupOption
             can_bus, rig, node_ids=_DEVICES, eds=eds, start=False,
             boot_timeout_s=startup_timeout_s if options.boot_timeout_s is None
             else options.boot_timeout_s,
-            sdo_timeout_s=options.sdo_timeout_s, progress=options.progress)
+            sdo_timeout_s=options.sdo_timeout_s, progress=options.progress,
+            listeners=() if recorder is None else (recorder,))
     except BaseException:
         _stop_network(can_bus)
         raise
@@ -145,33 +180,35 @@ def run_control(rig: RigConfig, controller: ControllerConfig, bus: BusOptions, *
     # silence between its last SDO request and the loop's first frame
     fields, versions = realtime_fields(clock, bus, delay_made_by, "control"), library_versions()
     brought_up: dict[str, Any] | None = None
-    with open_bus(bus) as can_bus:
-        if bringup is not None:
-            report, seconds = bring_up_devices(can_bus, rig, bringup, startup_timeout_s)
+    with open_bus(bus) as can_bus, open_log(log_path, frame_id=bus.channel) as log:
+        if bringup is not None:  # its frames logged too: nothing on the wire goes unlogged
+            recorder = None if log is None else BringupRecorder(log, clock)
+            report, seconds = bring_up_devices(can_bus, rig, bringup, startup_timeout_s,
+                                               recorder)
             if report.scaling is not None:
                 rig = dataclasses.replace(rig, scaling=report.scaling)
-            brought_up = {**report.as_dict(), "seconds": seconds}
+            brought_up = {**report.as_dict(), "seconds": seconds,
+                          "frames_logged": 0 if recorder is None else recorder.frames}
         node = ControllerNode(rig, controller)
         master = NetworkMaster()
-        with open_log(log_path, frame_id=bus.channel) as log:
-            nodes, _faults = with_faults([node, master], rig)  # --fault: rig.bus.faults
-            runner = RealTimeRunner(
-                can_bus, nodes, rig=rig, clock=clock, log=log,
-                delay_stage=DelayStage(rig) if bus.delay_stage else None,
-                remote="the drive side",
-                startup_timeout_ns=seconds_to_ns(startup_timeout_s, "startup timeout"),
-                period_tag="sync", os_realtime=granted)
-            master.stop_run = runner.request_stop
-            if log is not None:
-                log.metadata("config", {"rig": rig.as_json(),
-                                        "controller": controller.as_json(), **fields})
-                log.metadata("provenance", versions)
-            with stop_on_signals(runner):
-                outcome = runner.run(None if end_after is None else clock.now_ns() + end_after)
-            summary = {"side": "control", "controller": node.summary(),
-                       "runner": outcome.as_dict(), "late_starts": master.late_starts,
-                       "bringup": brought_up}
-            if log is not None:
-                log.close(summary)
+        nodes, _faults = with_faults([node, master], rig)  # --fault: rig.bus.faults
+        runner = RealTimeRunner(
+            can_bus, nodes, rig=rig, clock=clock, log=log,
+            delay_stage=DelayStage(rig) if bus.delay_stage else None,
+            remote="the drive side",
+            startup_timeout_ns=seconds_to_ns(startup_timeout_s, "startup timeout"),
+            period_tag="sync", os_realtime=granted)
+        master.stop_run = runner.request_stop
+        if log is not None:
+            log.metadata("config", {"rig": rig.as_json(),
+                                    "controller": controller.as_json(), **fields})
+            log.metadata("provenance", versions)
+        with stop_on_signals(runner):
+            outcome = runner.run(None if end_after is None else clock.now_ns() + end_after)
+        summary = {"side": "control", "controller": node.summary(),
+                   "runner": outcome.as_dict(), "late_starts": master.late_starts,
+                   "bringup": brought_up}
+        if log is not None:
+            log.close(summary)
     return SideOutcome("control", outcome.stop_reason, outcome.remote_lost, summary,
                        str(log_path) if log_path else None)

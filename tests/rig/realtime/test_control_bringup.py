@@ -24,7 +24,9 @@ from rig.bus.config import BusOptions
 from rig.canopen.bringup import BringupError
 from rig.canopen.protocol import Scaling
 from rig.cli.main import main
+from rig.bus.frames import FOREIGN
 from rig.logs.reader import read_frames
+from rig.replay.check import check_controller
 from rig.realtime.control_side import BringupOptions, run_control
 from rig.realtime.runner import SideOutcome
 from rig.rig_config import RigConfig
@@ -83,11 +85,13 @@ def _notifier_threads() -> list[str]:
 
 
 @pytest.mark.realtime
-def test_control_brings_the_drive_up_then_holds_the_pendulum(drive_side: Any) -> None:
+def test_control_brings_the_drive_up_then_holds_the_pendulum(drive_side: Any, tmp_path: Path
+                                                             ) -> None:
     bus = _bus()  # one run, judged as it came
     drive = drive_side(bus, 3.0)
     lines: list[str] = []
-    control = run_control(RIG, CONTROLLER, bus, startup_timeout_s=20.0,
+    control_log = tmp_path / "control.mcap"
+    control = run_control(RIG, CONTROLLER, bus, startup_timeout_s=20.0, log_path=control_log,
                           bringup=BringupOptions(progress=lines.append))
     done = drive.join()
     assert not _notifier_threads()  # the library's thread ended before the loop
@@ -110,6 +114,19 @@ def test_control_brings_the_drive_up_then_holds_the_pendulum(drive_side: Any) ->
     answers = [f.rx_ns for f in read_frames(drive.log) if 0x581 <= f.frame.can_id <= 0x583]
     assert len(answers) >= sum(len(d["written"]) for d in report["devices"])
     assert origin is not None and max(answers) < origin
+    # the control side logged the bring-up too: the same SDO frames as the drive side saw,
+    # its requests as sent by the bring-up, the answers as foreign
+    def sdo(path: Path) -> list[tuple[int, bytes, str]]:
+        return sorted((f.frame.can_id, f.frame.data, f.sender) for f in read_frames(path)
+                      if 0x581 <= f.frame.can_id <= 0x603)
+
+    on_control = sdo(control_log)
+    assert [(i, d) for i, d, _ in on_control] == [(i, d) for i, d, _ in sdo(drive.log)]
+    assert {s for i, _, s in on_control if i >= 0x601} == {"bringup"}
+    assert {s for i, _, s in on_control if i <= 0x583} == {FOREIGN}
+    assert report["frames_logged"] >= len(on_control)
+    replayed = check_controller(control_log)  # the bring-up's frames come before the loop's
+    assert replayed.ok, replayed.describe()
 
 
 @pytest.mark.realtime
