@@ -509,7 +509,8 @@ def bring_up(network: canopen.Network | None, rig: RigConfig, *,
 
 
 def bring_up_on_bus(bus: can.BusABC, rig: RigConfig, *, notifier_cycle_s: float = 0.02,
-                    listeners: Sequence[can.Listener] = (), **options: Any) -> BringupReport:
+                    listeners: Sequence[Callable[[can.Message], object]] = (),
+                    **options: Any) -> BringupReport:
     """:func:`bring_up` through a ``canopen.Network`` on ``bus``, which stays open and the
     caller's: the network's notifier thread is stopped before this returns (or raises), so
     nothing else reads the bus and a real-time loop after it has the CPU. ``listeners`` get
@@ -518,7 +519,8 @@ def bring_up_on_bus(bus: can.BusABC, rig: RigConfig, *, notifier_cycle_s: float 
     import canopen
 
     network = canopen.Network(bus)
-    network.listeners.extend(listeners)
+    # the notifier calls each with every message (canopen types the list as its own kind)
+    network.listeners.extend(listeners)  # type: ignore[arg-type]
     network.NOTIFIER_CYCLE = notifier_cycle_s  # its thread notices the stop this soon
     network.connect()
     try:
