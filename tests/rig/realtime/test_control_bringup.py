@@ -21,14 +21,14 @@ from rig_run import CONTROLLER
 from cosim.realtime.plant_side import run_drive
 from cosim.virtual.episode import PlantRunConfig
 from rig.bus.config import BusOptions
+from rig.bus.frames import FOREIGN
 from rig.canopen.bringup import BringupError
 from rig.canopen.protocol import Scaling
 from rig.cli.main import main
-from rig.bus.frames import FOREIGN
 from rig.logs.reader import read_frames
-from rig.replay.check import check_controller
 from rig.realtime.control_side import BringupOptions, run_control
 from rig.realtime.runner import SideOutcome
+from rig.replay.check import check_controller
 from rig.rig_config import RigConfig
 
 # Two runners in one process share the GIL: on a busy host one thread may miss the other's
