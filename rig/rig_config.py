@@ -1,7 +1,8 @@
 """Configuration of one rig: timing, bus, delays, sensors, drive; and of its controller.
 
-Everything a run needs to be reproduced is here (plus the plant parameters and the FMU), and
-all of it is written to the run's MCAP metadata.
+Everything a run on the rig needs to be reproduced is here (plus the plant parameters and the
+FMU, and for a simulated plant cosim.sim_config's SimConfig: the settings a real drive and real
+encoders have no use for), and all of it is written to the run's MCAP metadata.
 """
 
 from __future__ import annotations
@@ -42,16 +43,15 @@ class RigConfig:
     """The rig around the plant. Times in integer ns, rates in bit/s."""
 
     control_period_ns: int = 5_000_000  # SYNC period
-    plant_step_ns: int = 1_000_000  # FMU communication step
     bitrate: int = 500_000
     command_delay_ns: int = 0  # added latency on COMMAND_IDS
     feedback_delay_ns: int = 0  # added latency on FEEDBACK_IDS
     latency_by_id: tuple[tuple[int, int], ...] = ()  # (CAN ID, ns) overrides
-    latency_jitter_ns: int = 0  # uniform extra latency 0..jitter per frame (seeded)
+    latency_jitter_ns: int = 0  # uniform extra latency 0..jitter per frame (seeded; netem's
+    #                             on a vcan, the virtual bus's in simulation)
     scaling: Scaling = field(default_factory=Scaling)
     apply_at_sync: bool = False  # drive latches the torque at the next SYNC (CST style)
     upper_encoder: Literal["relative", "absolute"] = "relative"  # joint encoder: theta2-theta1
-    encoder_noise_counts: float = 0.0  # std dev of added sensor noise, counts (seeded)
     heartbeat_period_ns: int = 100_000_000
     heartbeat_timeout_ns: int = 250_000_000  # drive quick-stops without controller heartbeat
     # Supervision, in control periods: the drive quick-stops when no RPDO / SYNC came for
@@ -63,7 +63,7 @@ class RigConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("control_period_ns", "plant_step_ns", "bitrate", "heartbeat_period_ns",
+        for name in ("control_period_ns", "bitrate", "heartbeat_period_ns",
                      "heartbeat_timeout_ns"):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
@@ -74,11 +74,6 @@ class RigConfig:
         for name in ("command_delay_ns", "feedback_delay_ns", "latency_jitter_ns"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must not be negative, got {getattr(self, name)}")
-        if self.control_period_ns % self.plant_step_ns:
-            raise ConfigError("the control period must be a whole number of plant steps")
-        if not (math.isfinite(self.encoder_noise_counts) and self.encoder_noise_counts >= 0):
-            raise ConfigError(f"encoder noise must be finite and not negative, got "
-                              f"{self.encoder_noise_counts!r}")
         if self.upper_encoder not in ("relative", "absolute"):
             raise ConfigError(f"upper_encoder must be 'relative' or 'absolute', got "
                               f"{self.upper_encoder!r}")

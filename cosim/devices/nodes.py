@@ -14,6 +14,7 @@ from typing import Protocol
 
 from cosim.devices import device_od
 from cosim.devices.canopen_slave import SDO_RX_BASE, CanOpenSlave
+from cosim.sim_config import SimConfig
 from rig.bus.frames import Frame
 from rig.canopen.cia402 import PowerStateMachine, State
 from rig.canopen.protocol import (
@@ -301,7 +302,8 @@ class SimulatedEncoder(_CanOpenDevice):
 
     eds_path = ENCODER_EDS_PATH
 
-    def __init__(self, rig: RigConfig, plant: PlantAccess, *, upper: bool) -> None:
+    def __init__(self, rig: RigConfig, plant: PlantAccess, *, upper: bool,
+                 sim: SimConfig | None = None) -> None:
         self.node_id = NodeId.ENC_UPPER if upper else NodeId.ENC_LOWER
         self.name = "encoder_upper" if upper else "encoder_lower"
         self.accepts = frozenset({_SYNC, _NMT, SDO_RX_BASE + self.node_id})
@@ -311,7 +313,7 @@ class SimulatedEncoder(_CanOpenDevice):
         self._relative = upper and rig.upper_encoder == "relative"
         s = rig.scaling
         self._counts, self._counts_s = s.angle_to_counts, s.angular_velocity_to_counts
-        self._noise = rig.encoder_noise_counts
+        self._noise = sim.encoder_noise_counts if sim is not None else 0.0
         # one stream per node, derived from the run's seed: reproducible and independent
         self._rng = random.Random(f"{rig.seed}:{self.name}")
         self._sample = (0, 0)  # position and speed counts sampled at the last SYNC

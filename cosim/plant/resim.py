@@ -23,6 +23,7 @@ from typing import Any
 
 from cosim.devices.nodes import SimulatedDrive, SimulatedEncoder
 from cosim.plant.fmu_plant import Plant, plant_for
+from cosim.sim_config import sim_config_of
 from cosim.virtual.episode import start_state
 from cosim.virtual.master import VirtualTimeMaster
 from rig.bus.frames import TimedFrame
@@ -119,18 +120,19 @@ def resimulate_plant(path: PathLike, *, plant: Plant | None = None,
     recorded = [(t - origin, msg) for t, msg in read_topic(path, TOPIC_STATE)]
     if not recorded:
         raise LogFormatError(f"{os.fspath(path)} has no {TOPIC_STATE} messages to compare")
-    with plant_for(plant, logged.rig.plant_step_ns) as plant:
+    sim = sim_config_of(logged)
+    with plant_for(plant, sim.plant_step_ns) as plant:
         plant.start(params or logged_params, _initial_state(episode))
         trajectory: dict[int, tuple[float, ...]] = {}
 
         def keep(t_ns: int, s: tuple[float, ...]) -> None:
             trajectory[t_ns] = s
 
-        master = VirtualTimeMaster(plant, logged.rig, observer=keep)
+        master = VirtualTimeMaster(plant, logged.rig, sim, observer=keep)
         forces = _ForceLog(master)
         nodes = [SimulatedDrive(logged.rig, forces),
-                 SimulatedEncoder(logged.rig, master, upper=False),
-                 SimulatedEncoder(logged.rig, master, upper=True)]
+                 SimulatedEncoder(logged.rig, master, upper=False, sim=sim),
+                 SimulatedEncoder(logged.rig, master, upper=True, sim=sim)]
         master.add_nodes(nodes)
         frames = (tf._replace(tx_ns=tf.tx_ns - origin, rx_ns=tf.rx_ns - origin)
                   for tf in read_frames(path))

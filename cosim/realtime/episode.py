@@ -36,7 +36,7 @@ def run_realtime_episode(cfg: EpisodeConfig, bus: BusOptions, *, log_path: Path 
     """
     delay_made_by = bus.delay_made_by(cfg.rig)
     granted = enter_realtime(rt_priority)
-    with Plant(step_ns=cfg.rig.plant_step_ns) as plant:
+    with Plant(step_ns=cfg.sim.plant_step_ns) as plant:
         plant.start(cfg.params, cfg.initial_state())
         with (open_bus(bus) as can_bus,
               open_log(log_path, state_encoding="ros1", frame_id=bus.channel) as log):

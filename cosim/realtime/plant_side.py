@@ -72,7 +72,7 @@ class RealTimePlant:
 
     def __init__(self, plant: Plant, run: PlantRunConfig, log: RunLogWriter | None) -> None:
         self.plant, self.run, self.log = plant, run, log
-        self.watch = EpisodeWatch(run, None, run.rig.plant_step_ns)
+        self.watch = EpisodeWatch(run, None, run.sim.plant_step_ns)
         self.origin_ns: int | None = None  # run-clock time of the plant's t = 0
         self.last_tick_ns = 0  # latest run-clock time the plant was stepped towards
         self.stepper: PlantStepper | None = None
@@ -83,7 +83,7 @@ class RealTimePlant:
     def begin(self, now_ns: int) -> None:
         """Start the plant's clock at run time ``now_ns``."""
         self.origin_ns = self.last_tick_ns = now_ns
-        self.stepper = PlantStepper(self.plant, self.run.rig.plant_step_ns, log=self.log,
+        self.stepper = PlantStepper(self.plant, self.run.sim.plant_step_ns, log=self.log,
                                     observer=self.watch, log_offset_ns=now_ns)
         self.stepper.force = self._force
         if self.log is not None:  # at once, so that a killed run's log has it too
@@ -185,9 +185,9 @@ class PlantSide:
         access = RealTimePlant(plant, run, log)
         drive = SimulatedDrive(run.rig, access)
         session = PlantSession(access, drive)
-        return cls(access, session, drive, [session, drive,
-                                            SimulatedEncoder(run.rig, access, upper=False),
-                                            SimulatedEncoder(run.rig, access, upper=True)])
+        encoders = [SimulatedEncoder(run.rig, access, upper=upper, sim=run.sim)
+                    for upper in (False, True)]
+        return cls(access, session, drive, [session, drive, *encoders])
 
 
 def plant_result(access: RealTimePlant, runner: RunnerResult,
@@ -226,7 +226,7 @@ def run_drive(run: PlantRunConfig, bus: BusOptions, *, log_path: Path | None = N
     """
     delay_made_by = bus.delay_made_by(run.rig)
     granted = enter_realtime(rt_priority)
-    with Plant(step_ns=run.rig.plant_step_ns) as plant:
+    with Plant(step_ns=run.sim.plant_step_ns) as plant:
         plant.start(run.params, run.initial_state())
         with (open_bus(bus) as can_bus,
               open_log(log_path, state_encoding="ros1", frame_id=bus.channel) as log):

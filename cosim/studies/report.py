@@ -95,7 +95,7 @@ def build_report(settings: ReportSettings, out: Path, *,
 
     template = EpisodeConfig(controller=ControllerConfig(gains=(0.0,) * 6),
                              duration_s=settings.check_duration_s)
-    with Plant(step_ns=template.rig.plant_step_ns) as plant:
+    with Plant(step_ns=template.sim.plant_step_ns) as plant:
         base = measure_base_loop_delay(template, plant)
         judge = RigJudge(template, plant, base)
         free_fall = judge.free_fall_time_s()

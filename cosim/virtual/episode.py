@@ -17,6 +17,7 @@ from pathlib import Path
 from cosim.devices.nodes import SimulatedDrive, SimulatedEncoder
 from cosim.plant.fmu_build import sha256
 from cosim.plant.fmu_plant import Plant, plant_for, track_end_m
+from cosim.sim_config import SimConfig
 from cosim.virtual.master import RunStats, VirtualTimeMaster
 from rig.bus.faults import with_faults
 from rig.control.controller import ControllerNode
@@ -43,6 +44,7 @@ class PlantRunConfig:
     it counts as fallen or as held. The plant side of a real-time run needs only this."""
 
     rig: RigConfig = field(default_factory=RigConfig)
+    sim: SimConfig = field(default_factory=SimConfig)  # plant step, sensor noise
     params: PlantParams = field(default_factory=PlantParams)
     duration_s: float = 10.0
     theta1_deg: float = 3.0
@@ -53,6 +55,7 @@ class PlantRunConfig:
     hold_cart_m: float = 0.05  # and the cart within this of the origin
 
     def __post_init__(self) -> None:
+        self.sim.check(self.rig)
         if not self.duration_s > 0:
             raise ConfigError(f"duration must be positive, got {self.duration_s}")
         # finite and within range (inf would run forever and leave no finished log)
@@ -71,8 +74,10 @@ class PlantRunConfig:
         return start_state(self.x0_m, self.theta1_deg, self.theta2_deg)
 
     def episode_fields(self) -> dict[str, object]:
-        """The run's own fields (duration, tilt, limits), without rig, params and controller."""
-        return {k: v for k, v in asdict(self).items() if k not in ("rig", "controller", "params")}
+        """The run's own fields (duration, tilt, limits), without rig, sim, params and
+        controller."""
+        return {k: v for k, v in asdict(self).items()
+                if k not in ("rig", "sim", "controller", "params")}
 
 
 @dataclass(frozen=True)
@@ -170,6 +175,7 @@ def config_record(run: PlantRunConfig | None, controller: ControllerConfig | Non
     if controller is not None:
         record["controller"] = controller.as_json()
     if run is not None:
+        record["sim"] = run.sim.as_json()
         record["plant"] = json.dumps(run.params.as_dict(), sort_keys=True)
         record["episode"] = json.dumps(run.episode_fields(), sort_keys=True)
     return {**record, **extra}
@@ -196,7 +202,7 @@ def run_episode(cfg: EpisodeConfig, *, plant: Plant | None = None, log_path: Pat
     controller = controller_node or ControllerNode(cfg.rig, cfg.controller)
     if controller.rig != cfg.rig:
         raise ConfigError("the controller node was built for another rig configuration")
-    with plant_for(plant, cfg.rig.plant_step_ns) as plant:
+    with plant_for(plant, cfg.sim.plant_step_ns) as plant:
         # ros1 plant states: exact doubles, ~4x cheaper than JSON, and Foxglove decodes them
         log = (RunLogWriter(log_path, chunk_size=chunk_size, state_encoding="ros1")
                if log_path else None)
@@ -212,11 +218,11 @@ def run_episode(cfg: EpisodeConfig, *, plant: Plant | None = None, log_path: Pat
                                                          time.time_ns() if start_epoch_ns is None
                                                          else start_epoch_ns)}))
                 log.metadata("provenance", provenance(plant))
-            watch = EpisodeWatch(cfg, on_progress, cfg.rig.plant_step_ns, ise_bound)
-            master = VirtualTimeMaster(plant, cfg.rig, log=log, observer=watch)
+            watch = EpisodeWatch(cfg, on_progress, cfg.sim.plant_step_ns, ise_bound)
+            master = VirtualTimeMaster(plant, cfg.rig, cfg.sim, log=log, observer=watch)
             drive = SimulatedDrive(cfg.rig, master)
-            devices = [drive, SimulatedEncoder(cfg.rig, master, upper=False),
-                       SimulatedEncoder(cfg.rig, master, upper=True), controller]
+            devices = [drive, SimulatedEncoder(cfg.rig, master, upper=False, sim=cfg.sim),
+                       SimulatedEncoder(cfg.rig, master, upper=True, sim=cfg.sim), controller]
             nodes, faults = with_faults(devices, cfg.rig)
             master.add_nodes(nodes)
             started = time.perf_counter()

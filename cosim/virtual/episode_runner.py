@@ -56,6 +56,6 @@ class VirtualEpisodeRunner:
             log_path: Path | None = None, measure_delay: bool = False,
             ise_bound: float | None = None) -> EpisodeResult:
         cfg = replace(with_added_delay(self.template, added_delay_s), controller=controller)
-        plant = self.plant or worker_plant(cfg.rig.plant_step_ns)
+        plant = self.plant or worker_plant(cfg.sim.plant_step_ns)
         return run_episode(cfg, plant=plant, log_path=log_path, measure_delay=measure_delay,
                            ise_bound=ise_bound)

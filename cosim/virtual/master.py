@@ -19,6 +19,7 @@ from typing import Any
 
 from cosim.plant.fmu_plant import Plant
 from cosim.plant.stepper import PlantStepper, StepObserver
+from cosim.sim_config import SimConfig
 from cosim.virtual.bus import VirtualCanBus
 from rig.bus.delivery import Delivery
 from rig.bus.frames import Frame
@@ -72,8 +73,8 @@ class _Port:
 class VirtualTimeMaster:
     """Runs plant, nodes and bus together. Plant-side nodes get ``self`` as their PlantAccess."""
 
-    def __init__(self, plant: Plant, rig: RigConfig, *, log: RunLogWriter | None = None,
-                 observer: StepObserver | None = None) -> None:
+    def __init__(self, plant: Plant, rig: RigConfig, sim: SimConfig, *,
+                 log: RunLogWriter | None = None, observer: StepObserver | None = None) -> None:
         self.plant = plant
         self.rig = rig
         self.log = log
@@ -85,7 +86,7 @@ class VirtualTimeMaster:
         self.bus.deliver = self._deliver
         self._nodes: list[Node] = []
         self._delivery = Delivery(())  # rig.bus.delivery: the one rule of both clocks
-        self._step = rig.plant_step_ns
+        self._step = sim.plant_step_ns
         self._stepper = PlantStepper(plant, self._step, log=log, observer=observer)
         # Steps the FMU to exactly t_ns: whole grid steps, then the part step to t_ns.
         self._advance_plant = self._stepper.advance

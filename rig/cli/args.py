@@ -1,4 +1,8 @@
-"""Options and conversions that several commands share (plant, controller, rig, log path)."""
+"""Options and conversions that several commands share (plant, controller, rig, log path).
+
+The rig options include the simulation's (``--encoder-noise``): every command that takes the
+rig's takes it, and the ones that simulate read it with :func:`sim_config`.
+"""
 
 from __future__ import annotations
 
@@ -105,9 +109,15 @@ def rig_config(args: argparse.Namespace) -> Any:
     return RigConfig(control_period_ns=seconds_to_ns(args.period, "--period"),
                      bitrate=args.bitrate, seed=args.seed,
                      latency_jitter_ns=seconds_to_ns(args.jitter, "--jitter"),
-                     encoder_noise_counts=args.encoder_noise,
                      faults=fault_specs(args)).with_delay(
                          command_s=args.delay, feedback_s=args.feedback_delay)
+
+
+def sim_config(args: argparse.Namespace) -> Any:
+    """The simulation's settings among the rig options (cosim.sim_config.SimConfig)."""
+    from cosim.sim_config import SimConfig
+
+    return SimConfig(encoder_noise_counts=args.encoder_noise)
 
 
 def default_log_path(prefix: str = "run") -> Path:

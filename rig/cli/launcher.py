@@ -36,6 +36,7 @@ from rig.realtime.priority import DEFAULT_PRIORITY
 from rig.rig_config import NS, RigConfig
 
 if TYPE_CHECKING:
+    from cosim.sim_config import SimConfig
     from cosim.virtual.episode import EpisodeConfig
 
 GRACE_S = 5.0  # a side whose partner ended gets this long to notice and stop by itself
@@ -70,25 +71,39 @@ def _seconds(ns: int) -> str:
     return repr(ns / NS)
 
 
+def _round_trip(argv: list[str], config: object, build: Any, what: str) -> list[str]:
+    """``argv`` when add_rig_arguments parses it and ``build`` makes ``config`` of it again;
+    ConfigError naming ``what`` the options can say when they cannot say ``config``."""
+    from rig.cli.args import add_rig_arguments
+
+    parser = argparse.ArgumentParser()
+    add_rig_arguments(parser)
+    if build(parser.parse_args(argv)) != config:
+        raise ConfigError("this configuration has settings the command line cannot pass to "
+                          f"the side processes (only {what})")
+    return argv
+
+
 def rig_argv(rig: RigConfig) -> list[str]:
     """Options that rebuild ``rig`` through add_rig_arguments; ConfigError for what they
     cannot say."""
-    argv = ["--period", _seconds(rig.control_period_ns),
-            "--delay", _seconds(rig.command_delay_ns),
-            "--feedback-delay", _seconds(rig.feedback_delay_ns),
-            "--bitrate", str(rig.bitrate), "--seed", str(rig.seed),
-            "--jitter", _seconds(rig.latency_jitter_ns),
-            "--encoder-noise", repr(rig.encoder_noise_counts),
-            *(arg for spec in rig.faults for arg in ("--fault", spec))]
-    from rig.cli.args import add_rig_arguments, rig_config
+    from rig.cli.args import rig_config
 
-    parser = argparse.ArgumentParser()  # the round trip through the options is the check
-    add_rig_arguments(parser)
-    if rig_config(parser.parse_args(argv)) != rig:
-        raise ConfigError("this rig configuration has settings the command line cannot pass "
-                          "to the side processes (only period, delays, bit rate, seed, jitter "
-                          "encoder noise and faults)")
-    return argv
+    return _round_trip(["--period", _seconds(rig.control_period_ns),
+                        "--delay", _seconds(rig.command_delay_ns),
+                        "--feedback-delay", _seconds(rig.feedback_delay_ns),
+                        "--bitrate", str(rig.bitrate), "--seed", str(rig.seed),
+                        "--jitter", _seconds(rig.latency_jitter_ns),
+                        *(arg for spec in rig.faults for arg in ("--fault", spec))],
+                       rig, rig_config, "period, delays, bit rate, seed, jitter and faults")
+
+
+def sim_argv(sim: SimConfig) -> list[str]:
+    """Options that rebuild ``sim`` (the drive side's) through add_rig_arguments."""
+    from rig.cli.args import sim_config
+
+    return _round_trip(["--encoder-noise", repr(sim.encoder_noise_counts)], sim, sim_config,
+                       "the encoder noise of the simulation")
 
 
 def bus_argv(bus: BusOptions) -> list[str]:
@@ -109,7 +124,8 @@ def _clock_argv(clock: tuple[int, int]) -> list[str]:
 def drive_argv(cfg: EpisodeConfig, bus: BusOptions, *, log: Path, clock: tuple[int, int],
                ready_file: Path, startup_timeout_s: float,
                rt_priority: int = DEFAULT_PRIORITY) -> list[str]:
-    return ["drive", *rig_argv(cfg.rig), *plant_argv(cfg.params), *bus_argv(bus),
+    return ["drive", *rig_argv(cfg.rig), *sim_argv(cfg.sim), *plant_argv(cfg.params),
+            *bus_argv(bus),
             "--duration", repr(cfg.duration_s), "--theta1", repr(cfg.theta1_deg),
             "--theta2", repr(cfg.theta2_deg), "--out", str(log), *_clock_argv(clock),
             "--ready-file", str(ready_file), "--wait", repr(startup_timeout_s), "--force",

@@ -29,6 +29,7 @@ from rig.cli.args import (
     plant_params,
     refuse_existing,
     rig_config,
+    sim_config,
 )
 from rig.cli.summary import print_summary
 from rig.errors import ConfigError
@@ -142,7 +143,7 @@ def _drive(args: argparse.Namespace) -> int:
     from cosim.realtime.plant_side import run_drive
     from cosim.virtual.episode import PlantRunConfig
 
-    run = PlantRunConfig(rig=rig_config(args), params=plant_params(args),
+    run = PlantRunConfig(rig=rig_config(args), sim=sim_config(args), params=plant_params(args),
                          duration_s=args.duration, theta1_deg=args.theta1,
                          theta2_deg=args.theta2)
     outcome = run_drive(run, bus_options(args), log_path=_log_path(args, "drive"),

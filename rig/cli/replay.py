@@ -195,12 +195,13 @@ def _check(args: argparse.Namespace, log: Path) -> int:
 def _plant(args: argparse.Namespace, log: Path) -> int:
     from cosim.plant.fmu_plant import Plant
     from cosim.plant.resim import resimulate_plant
+    from cosim.sim_config import sim_config_of
     from rig.logs.run_config import read_logged_config
 
     logged = read_logged_config(log)
     params = (logged.require_plant()[0].with_values(**dict(args.param)).validated()
               if args.param else None)
-    with Plant(fmi_version=args.fmi, step_ns=logged.rig.plant_step_ns) as plant:
+    with Plant(fmi_version=args.fmi, step_ns=sim_config_of(logged).plant_step_ns) as plant:
         report = resimulate_plant(log, plant=plant, params=params)
     ok = report.max_state_deviation <= args.tolerance and report.max_force_deviation_n == 0
     if args.json:

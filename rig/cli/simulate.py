@@ -19,6 +19,7 @@ from rig.cli.args import (
     plant_params,
     refuse_existing,
     rig_config,
+    sim_config,
 )
 from rig.cli.summary import print_summary
 
@@ -65,8 +66,8 @@ def _simulate(args: argparse.Namespace) -> int:
 
     params = plant_params(args)
     cfg = EpisodeConfig(controller=controller_config(args, params), rig=rig_config(args),
-                        params=params, duration_s=args.duration, theta1_deg=args.theta1,
-                        theta2_deg=args.theta2)
+                        sim=sim_config(args), params=params, duration_s=args.duration,
+                        theta1_deg=args.theta1, theta2_deg=args.theta2)
     if not args.no_log:
         refuse_existing(args.out, force=args.force)
     log_path = None if args.no_log else (args.out or default_log_path())

@@ -1,10 +1,13 @@
 """The configuration a rig run wrote into its log, read back as the objects that ran.
 
 A run log's ``config`` metadata record holds ``rig`` and ``controller`` as JSON of
-:class:`RigConfig` and :class:`ControllerConfig`, and ``plant`` and ``episode`` as Python
-literals (dict reprs). Re-simulation rebuilds nodes and plants from them, so anything that does
-not rebuild exactly the configuration that ran raises :class:`LogFormatError` instead of
-guessing.
+:class:`RigConfig` and :class:`ControllerConfig`, and ``plant``, ``episode`` and ``sim`` (the
+simulation's own settings, cosim.sim_config) as JSON objects. Re-simulation rebuilds nodes and
+plants from them, so anything that does not rebuild exactly the configuration that ran raises
+:class:`LogFormatError` instead of guessing.
+
+Logs written before the simulation's settings left RigConfig hold them in ``rig``: they are
+read as the ``sim`` entry (:data:`MOVED_TO_SIM`), so those logs read and replay as before.
 """
 
 from __future__ import annotations
@@ -13,7 +16,7 @@ import dataclasses
 import json
 import os
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 from rig.bus.frames import FOREIGN
 from rig.canopen.protocol import Scaling
@@ -23,6 +26,11 @@ from rig.plant_params import PlantParams
 from rig.rig_config import ControllerConfig, RigConfig
 
 PathLike = str | os.PathLike[str]
+T = TypeVar("T")
+
+#: Fields of the ``rig`` entry that moved to the ``sim`` entry (cosim.sim_config.SimConfig):
+#: a fact about old logs, so it stays as it is when SimConfig grows.
+MOVED_TO_SIM = ("plant_step_ns", "encoder_noise_counts")
 
 
 @dataclass(frozen=True)
@@ -30,7 +38,8 @@ class LoggedConfig:
     """What a rig run's log says about the run. ``controller`` is None when the controller
     ran outside the rig (a real-time run with an external controller); ``params`` and
     ``episode`` (EpisodeConfig's own fields: duration_s, theta1_deg, ...) are None when the
-    log has no plant run."""
+    log has no plant run. ``sim`` holds the fields of cosim.sim_config.SimConfig the log
+    records (empty: none, the simulation's defaults)."""
 
     rig: RigConfig
     controller: ControllerConfig | None
@@ -41,6 +50,7 @@ class LoggedConfig:
     path: str = ""
     plant_origin_ns: int = 0  # log time of the plant's t = 0 (a wall-clock log's plant start)
     side: str = ""  # a real-time run's "drive" or "control" log, "both", "merged"; "" virtual
+    sim: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     def require_whole_run(self) -> None:
         """LogFormatError for one side's log that lacks the other side's frames.
@@ -81,10 +91,42 @@ def _init_fields(cls: type, values: dict[str, Any], what: str) -> dict[str, Any]
     return {k: v for k, v in values.items() if k in names}
 
 
-def rig_config_from_json(text: str) -> RigConfig:
-    """:class:`RigConfig` from its ``as_json`` text."""
+def rebuild(cls: type[T], values: dict[str, Any], what: str) -> T:
+    """The frozen dataclass ``cls`` from a log's JSON object ``values`` (``what`` names it in
+    errors); LogFormatError for unknown fields and for values it refuses."""
     try:
-        d = _init_fields(RigConfig, json.loads(text), "the rig configuration")
+        return cls(**_init_fields(cls, values, what))
+    except LogFormatError:
+        raise
+    except (ValueError, TypeError) as exc:  # ConfigError is a ValueError
+        raise LogFormatError(f"the log's {what.removeprefix('the ')} does not rebuild: "
+                             f"{exc}") from exc
+
+
+def split_rig_json(text: str, sim: dict[str, Any] | None = None
+                   ) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A ``rig`` entry's JSON and a ``sim`` entry's object as (rig fields, sim fields): the
+    fields of :data:`MOVED_TO_SIM` an old log keeps in ``rig`` go to the sim fields."""
+    rig = _json_dict(text, "rig configuration")
+    sim = dict(sim or {})
+    for name in MOVED_TO_SIM:
+        if name in rig:
+            if name in sim:
+                raise LogFormatError(f"the log gives {name} in both its rig and its sim "
+                                     "configuration")
+            sim[name] = rig.pop(name)
+    return rig, sim
+
+
+def rig_config_from_json(text: str) -> RigConfig:
+    """:class:`RigConfig` from its ``as_json`` text (an old log's simulation fields dropped:
+    :func:`split_rig_json` keeps them)."""
+    return _rig_config(split_rig_json(text)[0])
+
+
+def _rig_config(values: dict[str, Any]) -> RigConfig:
+    try:
+        d = _init_fields(RigConfig, values, "the rig configuration")
         if "scaling" in d:
             d["scaling"] = Scaling(**_init_fields(Scaling, d["scaling"], "the scaling"))
         if "latency_by_id" in d:  # JSON has no tuples
@@ -149,8 +191,10 @@ def read_logged_config(path: PathLike) -> LoggedConfig:
     if "rig" not in config:
         raise LogFormatError(f"{where}: the config metadata has no rig configuration")
     try:
+        rig, sim = split_rig_json(config["rig"], _json_dict(config["sim"], "sim configuration")
+                                  if "sim" in config else None)
         return LoggedConfig(
-            rig=rig_config_from_json(config["rig"]),
+            rig=_rig_config(rig),
             controller=(controller_config_from_json(config["controller"])
                         if "controller" in config else None),
             params=plant_params_from_text(config["plant"]) if "plant" in config else None,
@@ -162,6 +206,7 @@ def read_logged_config(path: PathLike) -> LoggedConfig:
             plant_origin_ns=_int(meta.get("plant_start", {}).get("origin_ns", "0"),
                                  "plant_start origin_ns"),
             side=config.get("side", ""),
+            sim=sim,
         )
     except LogFormatError as exc:
         raise LogFormatError(f"{where}: {exc}") from exc

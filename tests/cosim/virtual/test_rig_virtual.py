@@ -16,6 +16,7 @@ from rig_run import CONTROLLER, LQR
 
 from cosim.devices.nodes import SimulatedDrive, SimulatedEncoder
 from cosim.plant.fmu_plant import Plant
+from cosim.sim_config import SimConfig
 from cosim.virtual.episode import EpisodeConfig, EpisodeResult, run_episode
 from cosim.virtual.master import VirtualTimeMaster
 from rig.bus.wire_timing import frame_bits, transmission_ns
@@ -142,13 +143,13 @@ def _payloads(log: Path) -> list[tuple[str, int, int, bytes]]:
 
 
 def test_same_inputs_and_seed_give_identical_payloads(rig_plant: Plant, tmp_path: Path) -> None:
-    rig = RigConfig(seed=7, latency_jitter_ns=200_000, encoder_noise_counts=2.0).with_delay(
-        command_s=0.004)
-    cfg = EpisodeConfig(controller=CONTROLLER, rig=rig, duration_s=2.0)
+    rig = RigConfig(seed=7, latency_jitter_ns=200_000).with_delay(command_s=0.004)
+    cfg = EpisodeConfig(controller=CONTROLLER, rig=rig, sim=SimConfig(encoder_noise_counts=2.0),
+                        duration_s=2.0)
     a, b, c = tmp_path / "a.mcap", tmp_path / "b.mcap", tmp_path / "c.mcap"
     run_episode(cfg, plant=rig_plant, log_path=a)
     run_episode(cfg, plant=rig_plant, log_path=b)
-    other = EpisodeConfig(controller=CONTROLLER, rig=replace(rig, seed=8), duration_s=2.0)
+    other = replace(cfg, rig=replace(rig, seed=8))
     run_episode(other, plant=rig_plant, log_path=c)
     assert _payloads(a) == _payloads(b)
     assert _payloads(a) != _payloads(c)  # the seed really drives noise and jitter
@@ -193,7 +194,7 @@ def test_drive_quick_stops_when_the_controller_heartbeat_stops(rig_plant: Plant,
     rig = cfg.rig
     with RunLogWriter(log) as writer:
         rig_plant.start(cfg.params, cfg.initial_state())
-        master = VirtualTimeMaster(rig_plant, rig, log=writer)
+        master = VirtualTimeMaster(rig_plant, rig, cfg.sim, log=writer)
         drive = SimulatedDrive(rig, master)
         master.add_nodes([drive, SimulatedEncoder(rig, master, upper=False),
                           SimulatedEncoder(rig, master, upper=True),

@@ -278,7 +278,7 @@ def test_cycle_times(eds: configparser.ConfigParser) -> None:
             assert m.cycle_time == int(eds["1017"]["DefaultValue"]), m.name  # 0x1017, ms
         else:
             assert m.cycle_time is None, m.name  # NMT and EMCY: on events
-    fast = _load(RigConfig(control_period_ns=2_000_000, plant_step_ns=500_000))
+    fast = _load(RigConfig(control_period_ns=2_000_000))
     assert fast.get_message_by_name("SYNC").cycle_time == 2
 
 

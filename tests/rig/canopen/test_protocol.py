@@ -522,9 +522,7 @@ def test_scaling_is_frozen_and_comparable() -> None:
 
 
 @pytest.mark.parametrize("kwargs", [
-    {"encoder_noise_counts": float("nan")}, {"encoder_noise_counts": float("inf")},
-    {"encoder_noise_counts": -0.5}, {"upper_encoder": "relativ"},
-    {"control_period_ns": 1_500_000},  # not whole plant steps
+    {"upper_encoder": "relativ"}, {"control_period_ns": 0}, {"latency_jitter_ns": -1},
 ])
 def test_bad_rig_configuration_raises_config_error(kwargs: dict[str, Any]) -> None:
     from rig.rig_config import RigConfig

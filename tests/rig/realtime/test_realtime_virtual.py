@@ -21,15 +21,22 @@ from rig_run import CONTROLLER, THETA1_AGREEMENT_DEG, real_vs_virtual_theta1
 
 from cosim.plant.resim import resimulate_plant
 from cosim.realtime.episode import run_realtime_episode
+from cosim.sim_config import SimConfig
 from cosim.virtual.episode import EpisodeConfig
 from rig.bus.config import BusOptions, open_bus
 from rig.bus.delay_stage import DelayStage
 from rig.bus.frames import Frame
 from rig.bus.node import Node
 from rig.bus.vcan import kernel_has_can
-from rig.cli.launcher import control_argv, drive_argv, rig_argv, run_realtime_processes
+from rig.cli.launcher import (
+    control_argv,
+    drive_argv,
+    rig_argv,
+    run_realtime_processes,
+    sim_argv,
+)
 from rig.cli.main import main, parse_args
-from rig.cli.simulate import rig_config
+from rig.cli.simulate import rig_config, sim_config
 from rig.errors import BusError, ConfigError
 from rig.logs.merge import merge_logs
 from rig.logs.reader import frame_latencies_ns, read_frames, read_metadata, read_topic
@@ -283,8 +290,9 @@ def test_buses_that_cannot_open_say_why() -> None:
 def test_side_command_lines_rebuild_the_configuration() -> None:
     cfg = EpisodeConfig(controller=ControllerConfig(gains=(1.5, -2.0, 3.25, 4.0, -5.0, 6.125),
                                                     max_force_n=80.0, description="mine"),
-                        rig=RigConfig(seed=3, encoder_noise_counts=0.5, control_period_ns=4 * MS,
+                        rig=RigConfig(seed=3, control_period_ns=4 * MS,
                                       bitrate=250_000).with_delay(0.012, 0.003),
+                        sim=SimConfig(encoder_noise_counts=0.5),
                         params=PlantParams(m1=0.4), duration_s=2.5, theta1_deg=2.0)
     bus = BusOptions(interface="socketcan", channel="vcan7", delay_stage=True)
     drive = parse_args(drive_argv(cfg, bus, log=Path("d.mcap"), clock=(42, -7),
@@ -295,12 +303,15 @@ def test_side_command_lines_rebuild_the_configuration() -> None:
         assert rig_config(args) == cfg.rig
         assert (args.epoch_ns, args.clock_offset_ns) == (42, -7)
         assert (args.interface, args.channel, args.delay_stage) == ("socketcan", "vcan7", True)
+    assert sim_config(drive) == cfg.sim  # the drive side's; the control side has no use for it
     assert dict(drive.param) == {"m1": 0.4}
     assert (drive.duration, drive.theta1, drive.theta2) == (2.5, 2.0, 3.0)
     assert control.gains == cfg.controller.gains and control.max_force == 80.0
     assert control.description == "mine"
     with pytest.raises(ConfigError, match="cannot pass"):
         rig_argv(RigConfig(apply_at_sync=True))
+    with pytest.raises(ConfigError, match="cannot pass"):
+        sim_argv(SimConfig(plant_step_ns=MS // 2))
 
 
 def _side_log(path: Path, side: str, epoch_ns: int, frames: list[tuple[int, int, int]]) -> None:
