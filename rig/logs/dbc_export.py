@@ -15,10 +15,10 @@ from __future__ import annotations
 
 import csv
 import os
-from pathlib import Path
 
 from rig.canopen.protocol import DBC_PATH
 from rig.errors import ConfigError
+from rig.logs.output_file import whole_or_absent
 from rig.logs.reader import read_frames, read_metadata
 
 PathLike = str | os.PathLike[str]
@@ -56,27 +56,24 @@ def export_dbc_csv(log: PathLike, csv_path: PathLike, dbc: PathLike | None = Non
         messages[(message.frame_id, message.is_extended_frame)] = message
         columns += [f"{message.name}.{s.name}" for s in message.signals]
     rows = 0
-    try:
-        with open(csv_path, "w", newline="", encoding="utf-8") as f:
-            out = csv.writer(f)
-            out.writerow(["rx_ns", "tx_ns", "sender", "id", "message", "data", *columns])
-            at = {c: i for i, c in enumerate(columns)}
-            for tf in read_frames(log):
-                fr = tf.frame
-                row: list[object] = [""] * len(columns)
-                m = messages.get((fr.can_id, fr.is_extended))
-                if m is not None and not fr.is_remote:
-                    try:
-                        values = m.decode(fr.data, decode_choices=False)
-                    except (cantools.database.DecodeError, ValueError):
-                        values = {}  # the row still shows the raw data
-                    for name, value in values.items():  # type: ignore[union-attr]
-                        row[at[f"{m.name}.{name}"]] = value
-                ident = f"0x{fr.can_id:08X}" if fr.is_extended else f"0x{fr.can_id:03X}"
-                out.writerow([tf.rx_ns, tf.tx_ns, tf.sender, ident, m.name if m else "",
-                              "remote" if fr.is_remote else fr.data.hex(), *row])
-                rows += 1
-    except BaseException:
-        Path(csv_path).unlink(missing_ok=True)  # no half export that looks whole
-        raise
+    at = {c: i for i, c in enumerate(columns)}
+    with (whole_or_absent(csv_path) as partial,
+          open(partial, "w", newline="", encoding="utf-8") as f):
+        out = csv.writer(f)
+        out.writerow(["rx_ns", "tx_ns", "sender", "id", "message", "data", *columns])
+        for tf in read_frames(log):
+            fr = tf.frame
+            row: list[object] = [""] * len(columns)
+            m = messages.get((fr.can_id, fr.is_extended))
+            if m is not None and not fr.is_remote:
+                try:
+                    values = m.decode(fr.data, decode_choices=False)
+                except (cantools.database.DecodeError, ValueError):
+                    values = {}  # the row still shows the raw data
+                for name, value in values.items():  # type: ignore[union-attr]
+                    row[at[f"{m.name}.{name}"]] = value
+            ident = f"0x{fr.can_id:08X}" if fr.is_extended else f"0x{fr.can_id:03X}"
+            out.writerow([tf.rx_ns, tf.tx_ns, tf.sender, ident, m.name if m else "",
+                          "remote" if fr.is_remote else fr.data.hex(), *row])
+            rows += 1
     return rows

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from rig.errors import ConfigError, LogFormatError
+from rig.logs.output_file import whole_or_absent
 from rig.logs.reader import channels, read_topics
 
 PathLike = str | os.PathLike[str]
@@ -70,33 +71,32 @@ def export_frames(log: PathLike, out: PathLike) -> int:
     reader = McapReader(log)
     count = 0
     start_ms_ns = 0 if start_ns is None else start_ns - start_ns % 1_000_000
-    if suffix == ".asc" and start_ns is not None:
-        writer = _asc_writer(out, start_ns * 1e-9)
-    else:
-        writer = can.Logger(out)
-    blf = writer if isinstance(writer, can.BLFWriter) else None
-    try:
+    with whole_or_absent(out) as partial:
         if suffix == ".asc" and start_ns is not None:
-            writer.log_event("Start of measurement", 0.0)  # times count from the run's start
-        for msg in reader:
-            if blf is not None:
-                if count == 0 and (start_ns is not None or msg.timestamp < _BLF_EPOCH_MIN_S):
-                    blf.start_timestamp = 0.0  # offsets from the run clock's 0, exact
-                if start_ns is not None:  # the offset from the ms the header will hold
-                    msg.timestamp = (s_to_ns(msg.timestamp) + start_ns - start_ms_ns) * 1e-9
-                msg.timestamp += 0.5e-9  # truncation then lands on the logged ns
-            elif suffix == ".log" and start_ns is not None:
-                msg.timestamp = (s_to_ns(msg.timestamp) + start_ns) / 1e9
-            writer.on_message_received(msg)
-            count += 1
-        if blf is not None and start_ns is not None:
-            blf.start_timestamp = start_ms_ns / 1e9  # the header's dates, written by stop()
-            blf.stop_timestamp = blf.start_timestamp + (blf.stop_timestamp or 0.0)
-    except BaseException:
-        writer.stop()
-        Path(out).unlink(missing_ok=True)  # no half export that looks whole
-        raise
-    writer.stop()
+            writer = _asc_writer(partial, start_ns * 1e-9)
+        else:
+            writer = can.Logger(partial)
+        blf = writer if isinstance(writer, can.BLFWriter) else None
+        try:
+            if suffix == ".asc" and start_ns is not None:
+                writer.log_event("Start of measurement", 0.0)  # times count from the start
+            for msg in reader:
+                if blf is not None:
+                    if count == 0 and (start_ns is not None
+                                       or msg.timestamp < _BLF_EPOCH_MIN_S):
+                        blf.start_timestamp = 0.0  # offsets from the run clock's 0, exact
+                    if start_ns is not None:  # the offset from the ms the header will hold
+                        msg.timestamp = (s_to_ns(msg.timestamp) + start_ns - start_ms_ns) * 1e-9
+                    msg.timestamp += 0.5e-9  # truncation then lands on the logged ns
+                elif suffix == ".log" and start_ns is not None:
+                    msg.timestamp = (s_to_ns(msg.timestamp) + start_ns) / 1e9
+                writer.on_message_received(msg)
+                count += 1
+            if blf is not None and start_ns is not None:
+                blf.start_timestamp = start_ms_ns / 1e9  # the header's dates, written by stop()
+                blf.stop_timestamp = blf.start_timestamp + (blf.stop_timestamp or 0.0)
+        finally:
+            writer.stop()
     return count
 
 
@@ -130,16 +130,13 @@ def export_signals_csv(
             if key not in columns:
                 columns.append(key)
     rows = 0
-    try:
-        with open(csv_path, "w", newline="", encoding="utf-8") as f:
-            out = csv.writer(f)
-            out.writerow(["topic", "t_ns", *columns])
-            if topics:
-                for topic, t_ns, msg in read_topics(log, topics):
-                    out.writerow([topic, t_ns, *(msg.get(key, "") for key in columns)])
-                    rows += 1
-    except BaseException:
-        Path(csv_path).unlink(missing_ok=True)  # no half export that looks whole
-        raise
+    with (whole_or_absent(csv_path) as partial,
+          open(partial, "w", newline="", encoding="utf-8") as f):
+        out = csv.writer(f)
+        out.writerow(["topic", "t_ns", *columns])
+        if topics:
+            for topic, t_ns, msg in read_topics(log, topics):
+                out.writerow([topic, t_ns, *(msg.get(key, "") for key in columns)])
+                rows += 1
     return rows
 

@@ -34,6 +34,7 @@ from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
 from rig.bus.frames import FOREIGN, Frame, TimedFrame
 from rig.errors import ConfigError, LogFormatError
+from rig.logs.output_file import whole_or_absent
 from rig.logs.writer import (
     KIND_KEY,
     MAGIC,
@@ -470,52 +471,59 @@ def recover(src: PathLike, dst: PathLike) -> RecoveryReport:
     if Path(src).resolve() == Path(dst).resolve():
         raise ConfigError(f"recover needs a destination other than its source {src}")
     scan = _Scan(src, salvage=True)
-    out = McapFileWriter(dst, profile=PROFILE)
+    with whole_or_absent(dst) as partial:
+        out = McapFileWriter(partial, profile=PROFILE)
+        try:
+            messages, frames, metadata = _copy(scan, out)
+            _require_frames(scan)
+            report = RecoveryReport(
+                source=os.fspath(src), destination=os.fspath(dst),
+                source_complete=scan.complete, messages=messages, frames=frames,
+                chunks=scan.chunks, metadata_records=metadata,
+                bytes_kept=scan.end - scan.lost_bytes,
+                bytes_lost=(scan.size - scan.end if not scan.complete else 0) + scan.lost_bytes,
+                chunks_lost=scan.lost_chunks,
+            )
+            out.add_metadata("recovery", {
+                "source": report.source,
+                "source_complete": str(report.source_complete).lower(),
+                "messages": str(messages),
+                "bytes_kept": str(report.bytes_kept),
+                "bytes_lost": str(report.bytes_lost),
+                "chunks": str(report.chunks),
+                "chunks_lost": str(report.chunks_lost),
+            })
+            out.finish()
+        except BaseException:
+            with contextlib.suppress(Exception):  # closes the file; the partial one goes
+                out.finish()
+            raise
+    return report
+
+
+def _copy(scan: _Scan, out: McapFileWriter) -> tuple[int, int, int]:
+    """Everything ``scan`` reads, into ``out``, ids kept; (messages, frames, metadata)."""
     messages = frames = metadata = 0
     schema_ids: dict[int, int] = {}
     channel_ids: dict[int, int] = {}
     frames_src = -1
-    try:
-        for ev in scan:
-            if isinstance(ev, _Message):
-                out.add_message(channel_ids[ev.channel_id], ev.log_time, ev.publish_time,
-                                ev.data, ev.sequence)
-                messages += 1
-                frames += ev.channel_id == frames_src
-            elif isinstance(ev, ChannelInfo):
-                schema = scan.schemas_by_channel[ev.channel_id]
-                if schema.schema_id and schema.schema_id not in schema_ids:
-                    schema_ids[schema.schema_id] = out.register_schema(
-                        schema.name, schema.encoding, schema.data)
-                channel_ids[ev.channel_id] = out.register_channel(
-                    ev.topic, ev.message_encoding, schema_ids.get(schema.schema_id, 0),
-                    ev.metadata)
-                if ev.topic == TOPIC_FRAMES:
-                    frames_src = ev.channel_id
-            else:
-                out.add_metadata(ev.name, ev.data)
-                metadata += 1
-        _require_frames(scan)
-        report = RecoveryReport(
-            source=os.fspath(src), destination=os.fspath(dst), source_complete=scan.complete,
-            messages=messages, frames=frames, chunks=scan.chunks, metadata_records=metadata,
-            bytes_kept=scan.end - scan.lost_bytes,
-            bytes_lost=(scan.size - scan.end if not scan.complete else 0) + scan.lost_bytes,
-            chunks_lost=scan.lost_chunks,
-        )
-        out.add_metadata("recovery", {
-            "source": report.source,
-            "source_complete": str(report.source_complete).lower(),
-            "messages": str(messages),
-            "bytes_kept": str(report.bytes_kept),
-            "bytes_lost": str(report.bytes_lost),
-            "chunks": str(report.chunks),
-            "chunks_lost": str(report.chunks_lost),
-        })
-        out.finish()
-    except BaseException:
-        with contextlib.suppress(Exception):
-            out.finish()
-        Path(dst).unlink(missing_ok=True)
-        raise
-    return report
+    for ev in scan:
+        if isinstance(ev, _Message):
+            out.add_message(channel_ids[ev.channel_id], ev.log_time, ev.publish_time,
+                            ev.data, ev.sequence)
+            messages += 1
+            frames += ev.channel_id == frames_src
+        elif isinstance(ev, ChannelInfo):
+            schema = scan.schemas_by_channel[ev.channel_id]
+            if schema.schema_id and schema.schema_id not in schema_ids:
+                schema_ids[schema.schema_id] = out.register_schema(
+                    schema.name, schema.encoding, schema.data)
+            channel_ids[ev.channel_id] = out.register_channel(
+                ev.topic, ev.message_encoding, schema_ids.get(schema.schema_id, 0),
+                ev.metadata)
+            if ev.topic == TOPIC_FRAMES:
+                frames_src = ev.channel_id
+        else:
+            out.add_metadata(ev.name, ev.data)
+            metadata += 1
+    return messages, frames, metadata
