@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from rig.plant_params import PlantParams
+from rig.plant_state import STATE
 
 MODEL_IDENTIFIER = "DoubleInvertedPendulum"
 MODEL_GUID = "{6f0c3c2e-6d1b-4d3e-9a55-5b8f0d2a7e41}"
@@ -76,27 +77,23 @@ _P_TEXT = {"Mc": "cart mass", "m1": "lower link mass", "m2": "upper link mass",
            "f": "cart viscous friction", "b1": "lower joint viscous friction",
            "b2": "upper joint (relative) viscous friction", "g": "gravity",
            "track_limit": "cart travel each side of the origin (end stops)"}
-_STATES = [("x", "m", "cart position"),
-           ("theta1", "rad", "lower link angle from vertical"),
-           ("theta2", "rad", "upper link absolute angle from vertical"),
-           ("dx", "m/s", "cart velocity"),
-           ("dtheta1", "rad/s", "lower link angular velocity"),
-           ("dtheta2", "rad/s", "upper link angular velocity")]
 _P_C_NAMES = {"l1": "LC1", "l2": "LC2", "f": "FRICTION"}  # VR_L1 is L1's; "f" alone is terse
-START_NAMES = ["x0", "theta1_0", "theta2_0", "dx0", "dtheta1_0", "dtheta2_0"]
-OUTPUT_NAMES = [name for name, _, _ in _STATES]
+# the state (rig.plant_state) as outputs, and its start values: x0, theta1_0, ... ("_" where
+# the name ends in a digit)
+OUTPUT_NAMES = [v.name for v in STATE]
+START_NAMES = [v.name + ("_0" if v.name[-1].isdigit() else "0") for v in STATE]
 
 VARIABLES: list[Variable] = [
     Variable("time", 50, "independent", "s", "simulation time"),
     Variable("F", 0, "input", "N", "horizontal force on the cart", start=0.0),
-    *[Variable(name, 1 + i, "output", unit, text) for i, (name, unit, text) in enumerate(_STATES)],
+    *[Variable(v.name, 1 + i, "output", v.unit, v.description) for i, v in enumerate(STATE)],
     *[Variable(name, 10 + i, "parameter", _P_UNITS[name], _P_TEXT[name],
                start=getattr(_DEFAULTS, name), c_name=_P_C_NAMES.get(name))
       for i, name in enumerate(_P_UNITS)],
     Variable("substep", 24, "parameter", "s", "RK4 sub-step (upper bound) inside each doStep",
              start=DEFAULT_SUBSTEP_S),
-    *[Variable(name, 30 + i, "parameter", unit, f"start value of {state}", start=0.0)
-      for i, (name, (state, unit, _)) in enumerate(zip(START_NAMES, _STATES, strict=True))],
+    *[Variable(name, 30 + i, "parameter", v.unit, f"start value of {v.name}", start=0.0)
+      for i, (name, v) in enumerate(zip(START_NAMES, STATE, strict=True))],
     Variable("at_limit", 40, "output", None, "the cart is against an end stop", type="Boolean"),
 ]
 

@@ -30,8 +30,9 @@ from rig.bus.frames import TimedFrame
 from rig.errors import LogFormatError
 from rig.logs.reader import read_frames, read_topic
 from rig.logs.run_config import read_logged_config
-from rig.logs.writer import STATE_FIELDS, TOPIC_STATE
+from rig.logs.writer import TOPIC_STATE
 from rig.plant_params import PlantParams
+from rig.plant_state import STATE_NAMES
 
 PathLike = str | os.PathLike[str]
 
@@ -150,7 +151,7 @@ def _worse(d: float, worst: float) -> bool:
 def _compare(recorded: list[tuple[int, dict[str, Any]]],
              trajectory: dict[int, tuple[float, ...]], changes: list[tuple[int, float]],
              same_fmu: bool) -> PlantResimReport:
-    worst = dict.fromkeys(STATE_FIELDS, 0.0)
+    worst = dict.fromkeys(STATE_NAMES, 0.0)
     worst_any, worst_t, worst_f = 0.0, 0, 0.0
     force, i = 0.0, 0
     for t_ns, msg in recorded:
@@ -158,7 +159,7 @@ def _compare(recorded: list[tuple[int, dict[str, Any]]],
         if s is None:
             raise LogFormatError(f"a recorded plant state at t={t_ns} ns lies off the plant's "
                                  "communication grid")
-        for name, value in zip(STATE_FIELDS, s, strict=True):
+        for name, value in zip(STATE_NAMES, s, strict=True):
             d = abs(value - float(msg[name]))
             if _worse(d, worst[name]):
                 worst[name] = d

@@ -23,7 +23,8 @@ from scipy.linalg import expm
 from cosim.studies.paper_model import pade_closed_loop
 from rig.control.linear_model import LinearModel
 from rig.logs.reader import read_topic
-from rig.logs.writer import STATE_FIELDS, TOPIC_STATE
+from rig.logs.writer import TOPIC_STATE
+from rig.plant_state import STATE_NAMES
 
 Array = NDArray[np.float64]
 SIGNALS = {"x": ("cart position", "m", 1.0), "theta1": ("lower pendulum position", "deg",
@@ -37,22 +38,22 @@ PAPER_FIGURES: dict[int, tuple[int, str]] = {
 
 @dataclass(frozen=True)
 class Trace:
-    """A time series: t (s) and one column per state of STATE_FIELDS (SI units)."""
+    """A time series: t (s) and one column per state of STATE_NAMES (SI units)."""
 
     label: str
     t: Array
     states: Array  # len(t) x 6
 
     def signal(self, name: str) -> Array:
-        return np.asarray(self.states[:, STATE_FIELDS.index(name)])
+        return np.asarray(self.states[:, STATE_NAMES.index(name)])
 
 
 def trace_from_log(path: Path, label: str) -> Trace:
     t, rows = [], []
     for t_ns, msg in read_topic(path, TOPIC_STATE):
         t.append(t_ns * 1e-9)
-        rows.append([float(msg[f]) for f in STATE_FIELDS])
-    return Trace(label, np.asarray(t), np.asarray(rows).reshape(-1, len(STATE_FIELDS)))
+        rows.append([float(msg[f]) for f in STATE_NAMES])
+    return Trace(label, np.asarray(t), np.asarray(rows).reshape(-1, len(STATE_NAMES)))
 
 
 def pade_trace(model: LinearModel, K: Array, delay_s: float, x0: Sequence[float],

@@ -23,7 +23,8 @@ def add_parsers(sub: Any) -> None:
 def _model(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from rig.control.linear_model import STATE_NAMES, LinearModel
+    from rig.control.linear_model import LinearModel
+    from rig.plant_state import STATE_NAMES
 
     params = plant_params(args)
     model = LinearModel.upright(params)

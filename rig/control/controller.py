@@ -41,6 +41,7 @@ from rig.canopen.protocol import (
 )
 from rig.control.supervision import ControllerSupervisor
 from rig.errors import ProtocolError
+from rig.plant_state import STATE_NAMES
 from rig.rig_config import FEEDBACK_IDS, ControllerConfig, RigConfig
 
 _OPERATION_ENABLED_MASK, _OPERATION_ENABLED = STATUSWORD_PATTERNS[State.OPERATION_ENABLED]
@@ -200,8 +201,8 @@ class ControllerNode(Node):
             self.saturated += 1
         self._send_command(self._controlword, self._to_torque(force))
         self.port.record("/controller/command", {
-            "x": x[0], "theta1": x[1], "theta2": x[2], "dx": x[3], "dtheta1": x[4],
-            "dtheta2": x[5], "force_n": force, "enabled": float(enabled)})
+            **dict(zip(STATE_NAMES, x, strict=True)), "force_n": force,
+            "enabled": float(enabled)})
         self.command_sent(force)
 
     # --- extension points for other control laws (rig.control.predictor) -------------

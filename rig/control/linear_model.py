@@ -15,7 +15,6 @@ from numpy.typing import NDArray
 from rig.plant_params import PlantParams
 
 Matrix = NDArray[np.float64]
-STATE_NAMES = ("x", "theta1", "theta2", "dx", "dtheta1", "dtheta2")
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 from rig.control.controller import ControllerNode
 from rig.control.delay_margin import split_delay, zoh_parts
 from rig.control.linear_model import LinearModel
+from rig.plant_state import STATE_NAMES
 from rig.rig_config import ControllerConfig, RigConfig
 
 Matrix = NDArray[np.float64]
@@ -88,8 +89,7 @@ class PredictorControllerNode(ControllerNode):
     def feedback_state(self, measured: tuple[float, ...]) -> tuple[float, ...]:
         """The predicted state at the time the command being computed takes effect."""
         self.measured = measured
-        self.port.record("/controller/measured", dict(zip(
-            ("x", "theta1", "theta2", "dx", "dtheta1", "dtheta2"), measured, strict=True)))
+        self.port.record("/controller/measured", dict(zip(STATE_NAMES, measured, strict=True)))
         return tuple(float(v) for v in self.prediction(np.asarray(measured), self._in_flight))
 
     def command_sent(self, force_n: float) -> None:

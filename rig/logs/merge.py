@@ -22,7 +22,8 @@ from typing import Any
 from rig.bus.frames import FOREIGN
 from rig.errors import ConfigError, LogFormatError
 from rig.logs.reader import channels, read_frames, read_metadata, read_topics
-from rig.logs.writer import STATE_FIELDS, TOPIC_STATE, RunLogWriter
+from rig.logs.writer import TOPIC_STATE, RunLogWriter
+from rig.plant_state import STATE_NAMES
 
 PathLike = str | os.PathLike[str]
 
@@ -84,7 +85,7 @@ def _collect(path: PathLike, shift: int, events: list[tuple[int, int, int, tuple
     for topic, t, msg in read_topics(path, wanted) if wanted else ():
         seq += 1
         if topic == TOPIC_STATE:
-            state = tuple(float(msg[k]) for k in STATE_FIELDS)
+            state = tuple(float(msg[k]) for k in STATE_NAMES)
             events.append((t + shift, 1, seq, (t + shift, state, float(msg["force_n"]),
                                                bool(msg["at_limit"]))))
         else:  # signals: the frames topic is not among the wanted ones

@@ -39,11 +39,11 @@ from rig.logs.writer import (
     KIND_KEY,
     MAGIC,
     PROFILE,
-    STATE_FIELDS,
     STATE_ROS1,
     TOPIC_FRAMES,
     McapFileWriter,
 )
+from rig.plant_state import STATE_NAMES
 
 PathLike = str | os.PathLike[str]
 
@@ -301,7 +301,7 @@ def _decoder(scan: _Scan, info: ChannelInfo) -> Any:
     if info.message_encoding == "json":
         return json.loads
     if info.message_encoding == "ros1" and info.kind == "plant_state":
-        keys = (*STATE_FIELDS, "force_n", "at_limit")
+        keys = (*STATE_NAMES, "force_n", "at_limit")
         return lambda data: dict(zip(keys, STATE_ROS1.unpack(data), strict=True))
     raise LogFormatError(
         f"{scan.path}: topic {info.topic!r} has message encoding {info.message_encoding!r}, "

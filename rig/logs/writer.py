@@ -44,13 +44,13 @@ from typing import IO, Any, Final, Literal
 
 from rig.bus.frames import Frame, TimedFrame
 from rig.errors import ConfigError, LogFormatError
+from rig.plant_state import STATE, STATE_NAMES
 
 PROFILE: Final = "dip-rig"
 TOPIC_FRAMES: Final = "/can/frames"
 TOPIC_STATE: Final = "/plant/state"
 #: Channel metadata key telling what a channel carries: "frames", "plant_state" or "signals".
 KIND_KEY: Final = "dip_rig.kind"
-STATE_FIELDS: Final = ("x", "theta1", "theta2", "dx", "dtheta1", "dtheta2")
 
 Compression = Literal["zstd", "lz4", "none"]
 StateEncoding = Literal["json", "ros1"]
@@ -141,12 +141,7 @@ STATE_SCHEMA: Final[dict[str, Any]] = {
     "description": f"True state of the double inverted pendulum on a cart; {_NONFINITE}",
     "type": "object",
     "properties": {
-        "x": {**_num, "description": "cart position, m"},
-        "theta1": {**_num, "description": "lower pendulum angle, rad"},
-        "theta2": {**_num, "description": "upper pendulum angle, rad"},
-        "dx": {**_num, "description": "cart velocity, m/s"},
-        "dtheta1": {**_num, "description": "lower pendulum angular velocity, rad/s"},
-        "dtheta2": {**_num, "description": "upper pendulum angular velocity, rad/s"},
+        **{v.name: {**_num, "description": f"{v.description}, {v.unit}"} for v in STATE},
         "force_n": {**_num, "description": "force applied to the cart, N"},
         "at_limit": {"type": "boolean", "description": "the cart is against an end stop"},
     },
@@ -157,17 +152,11 @@ STATE_SCHEMA: Final[dict[str, Any]] = {
 
 #: ROS 1 message definition of ``/plant/state`` with ``state_encoding="ros1"``: the same fields
 #: as :data:`STATE_SCHEMA`, packed little-endian (``struct`` "<7d?"), exact and 20x cheaper.
-STATE_ROS1_MSG: Final = """\
-# True state of the double inverted pendulum on a cart, from the FMU
-float64 x        # cart position, m
-float64 theta1   # lower pendulum angle, rad
-float64 theta2   # upper pendulum angle, rad
-float64 dx       # cart velocity, m/s
-float64 dtheta1  # lower pendulum angular velocity, rad/s
-float64 dtheta2  # upper pendulum angular velocity, rad/s
-float64 force_n  # force applied to the cart, N
-bool at_limit    # the cart rests against an end stop of the track
-"""
+STATE_ROS1_MSG: Final = (
+    "# True state of the double inverted pendulum on a cart, from the FMU\n"
+    + "".join(f"float64 {v.name:<8} # {v.description}, {v.unit}\n" for v in STATE)
+    + "float64 force_n  # force applied to the cart, N\n"
+    "bool at_limit    # the cart rests against an end stop of the track\n")
 STATE_ROS1 = struct.Struct("<7d?")
 
 
@@ -596,7 +585,7 @@ class RunLogWriter(McapFileWriter):
         self._frame_id_json = json.dumps(frame_id)
         self._frame_mid: dict[tuple[int, bool, bool, str, int], str] = {}
         self._float = f"%.{float_digits}g"
-        fields = ",".join(f'"{k}":{self._float}' for k in (*STATE_FIELDS, "force_n"))
+        fields = ",".join(f'"{k}":{self._float}' for k in (*STATE_NAMES, "force_n"))
         self._state_false = "{" + fields + ',"at_limit":false}'
         self._state_true = "{" + fields + ',"at_limit":true}'
         self._state_ros1 = state_encoding == "ros1"
@@ -829,7 +818,7 @@ class RunLogWriter(McapFileWriter):
 
     def _nonfinite_state(self, state6: Sequence[float], force_n: float, at_limit: bool) -> bytes:
         fields = "".join(f'"{k}":{self._float % float(v)},'
-                         for k, v in zip((*STATE_FIELDS, "force_n"), (*state6, force_n),
+                         for k, v in zip((*STATE_NAMES, "force_n"), (*state6, force_n),
                                          strict=True) if math.isfinite(v))
         return ("{" + fields + f'"at_limit":{"true" if at_limit else "false"}}}').encode()
 

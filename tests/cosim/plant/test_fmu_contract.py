@@ -23,12 +23,14 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
+from mcap.reader import make_reader
 
 from cosim.plant import fmu_build
 from cosim.plant.fmu_plant import Plant
 from cosim.plant.fmu_variables import BY_NAME, LOG_CATEGORIES, OUTPUT_NAMES, VARIABLES
 from rig.errors import ConfigError, PlantError
 from rig.plant_params import PlantParams, parameter_names
+from rig.plant_state import STATE, STATE_NAMES
 
 Log = list[tuple[int, str, str]]  # (status, category, message) exactly as the FMU passed them
 
@@ -114,6 +116,30 @@ def test_fmus_are_built_from_the_table_as_it_is(fmu_paths) -> None:
         assert header == fmu_build.variables_header()
         assert fmu_build.stored_key(path) == fmu_build.build_key(version)
     assert not (fmu_build.SOURCE_DIR / fmu_build.GENERATED_HEADER).exists()  # never hand-kept
+
+
+def test_the_fmus_outputs_are_the_state_the_rig_names(fmu_paths, rig_log: Path) -> None:
+    """The FMU's outputs and start values as fmpy reads them from the built model
+    descriptions, and the fields of a run log's ``/plant/state`` as mcap's reader gives its
+    schema, are rig.plant_state's six states, in its order and units."""
+    states = [(s.name, s.unit) for s in STATE]
+    for version, path in fmu_paths.items():
+        variables = read_model_description(str(path)).modelVariables
+        outputs = sorted((v for v in variables if v.causality == "output" and v.unit),
+                         key=lambda v: v.valueReference)
+        assert [(v.name, v.unit) for v in outputs] == states, f"FMI {version}"
+        starts = sorted((v for v in variables if v.description.startswith("start value of")),
+                        key=lambda v: v.valueReference)
+        assert [(v.description.removeprefix("start value of "), v.unit)
+                for v in starts] == states, f"FMI {version}"
+    with rig_log.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    schema = next(s for s in summary.schemas.values() if s.name == "dip_rig/PlantState")
+    assert schema.encoding == "ros1msg"
+    fields = [line.split()[1] for line in schema.data.decode().splitlines()
+              if line and not line.startswith("#")]
+    assert fields == [*STATE_NAMES, "force_n", "at_limit"]
 
 
 def test_the_binary_serves_each_value_reference_as_the_table_says(fmu_paths) -> None:
