@@ -199,6 +199,9 @@ def describe(source: str, kind: str, fields: Mapping[str, object]) -> tuple[int,
         return WARNING, f"{source} rejected frame {can_id()}: {f('reason')}{detail}"
     if kind == "overrun":
         return WARNING, f"{source}: overrun: {f('detail') or f('count')}"
+    if kind == "echo lost":
+        return WARNING, (f"{source}: frame {can_id()} sent by {f('sender')}, its echo never "
+                         f"came ({f('detail')}): not in /can/frames")
     if source == "faults":  # rig.bus.faults.INJECTOR_NAME
         sender = f" from {fields['sender']}" if fields.get("sender") else ""
         return WARNING, f"fault injected: {kind} ({f('spec')}) on {can_id()}{sender}"

@@ -29,6 +29,17 @@ and not yet echoed (python-can's ``is_rx`` cannot tell: on a vcan every frame is
 is exact on CAN, where each ID has one sender. Frames go to the local nodes that accept them,
 except their own sender, as on a bus.
 
+Lost echoes. A frame whose echo never comes (a full receive queue dropped it, the adapter
+never got it onto the wire) has no rx time, and no local node got it: ``/can/frames`` holds
+what the bus delivered, at its rx time, which replays, merges and delay measurements rely
+on, so it is not put there. It is not lost from the log either: an ``echo lost`` event on
+``/events`` at its tx time holds the whole frame and its sender, and ``unconfirmed`` counts
+it. An echo is known lost when the echo of a later frame of its ID comes first (within
+_MATCH_WINDOW frames), when more than _MAX_PENDING frames of one ID wait for theirs, and at
+the end, after the echoes in flight were collected. Among frames of one ID with the same data
+(SYNC, heartbeats) a lost echo cannot be told from a late one: the echoes pair with the sends
+in order, and the loss shows at the end, named as the last of them.
+
 Call sequence: ``RealTimeRunner(bus, nodes, ...)`` -> ``run(end_ns)`` once -> the result.
 It stops at ``end_ns``, on :meth:`RealTimeRunner.request_stop` (a signal handler, a node's
 helper), when ``tick`` returns a reason, when the other side (``remote``) stays silent, or when
@@ -176,7 +187,7 @@ class RealTimeRunner:
         self._delivery = Delivery(self._nodes)  # rig.bus.delivery: the one rule of both clocks
         self._timers: list[tuple[int, int, Node, str]] = []
         self._seq = 0
-        self._pending: dict[int, deque[tuple[int, str, bytes]]] = {}
+        self._pending: dict[int, deque[tuple[int, str, Frame]]] = {}  # (tx, sender, frame)
         self._wire = transmission_table(rig.bitrate)
         self._stop: str | None = None
         self._stopped_ns: int | None = None
@@ -209,10 +220,10 @@ class RealTimeRunner:
         queue = self._pending.get(frame.can_id)
         if queue is None:
             queue = self._pending[frame.can_id] = deque()
-        queue.append((tx, sender, frame.data))
+        queue.append((tx, sender, frame))
         if len(queue) > _MAX_PENDING:
-            queue.popleft()
-            self.lost += 1
+            self._echo_lost(*queue.popleft(), f"more than {_MAX_PENDING} frames of its ID "
+                                              "waited for their echoes")
 
     def arm(self, at_ns: int, node: Node, tag: str) -> None:
         self._seq += 1
@@ -307,6 +318,9 @@ class RealTimeRunner:
                     node.stop(end)
                 if not failed:
                     self._collect_echoes(end)
+                    for queue in self._pending.values():
+                        while queue:
+                            self._echo_lost(*queue.popleft(), "no echo by the end of the run")
             finally:
                 gc.unfreeze()
         ended = clock.now_ns()
@@ -416,13 +430,23 @@ class RealTimeRunner:
         for i, (tx, sender, sent) in enumerate(queue):
             if i >= _MATCH_WINDOW:
                 break
-            if sent == data:
+            if sent.data == data:
                 for _ in range(i):  # frames of this ID sent before it that never came back
-                    queue.popleft()
-                    self.lost += 1
+                    self._echo_lost(*queue.popleft(), "the echo of a later frame of its ID "
+                                                      "came first")
                 queue.popleft()
                 return tx, sender
         return None
+
+    def _echo_lost(self, tx: int, sender: str, frame: Frame, why: str) -> None:
+        """Count a frame sent here whose echo will not come, and log it as an event at its
+        tx time (module docstring: lost echoes)."""
+        self.lost += 1
+        if self.events is not None:
+            self.events.event(tx, "runner", "echo lost", {
+                "can_id": frame.can_id, "data": frame.data.hex(),
+                "is_extended": frame.is_extended, "is_remote": frame.is_remote,
+                "sender": sender, "detail": why})
 
     def _collect_echoes(self, end: int) -> None:
         """Log the echoes of frames still in flight at the end (no node sees them)."""

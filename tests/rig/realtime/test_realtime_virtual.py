@@ -12,11 +12,13 @@ import signal
 import statistics
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import can
 import pytest
+from can.interfaces.virtual import VirtualBus
 from rig_run import CONTROLLER, THETA1_AGREEMENT_DEG, real_vs_virtual_theta1
 
 from cosim.plant.resim import resimulate_plant
@@ -184,6 +186,79 @@ def test_frames_reach_the_other_local_nodes_and_are_logged_once(tmp_path: Path) 
 
 def _now_plus(seconds: float) -> int:
     return round(seconds * 1e9)  # RunClock() counts from its creation: ~ run start
+
+
+class _EchoLosingBus(VirtualBus):
+    """python-can's virtual bus with one fault: the echo of each frame ``lose`` picks never
+    comes back to this bus; the frame still reaches every other bus on the channel."""
+
+    def __init__(self, channel: str, lose: Callable[[can.Message], bool]) -> None:
+        super().__init__(channel=channel, receive_own_messages=True)
+        self._lose = lose
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if not self._lose(msg):
+            super().send(msg, timeout)
+            return
+        self.receive_own_messages = False
+        try:
+            super().send(msg, timeout)
+        finally:
+            self.receive_own_messages = True
+
+
+class _Counter(Node):
+    """Sends frames 0x181 [0], [1], ... [count - 1], one a millisecond, then stops the run."""
+
+    name = "counter"
+
+    def __init__(self, count: int) -> None:
+        super().__init__()
+        self.count, self.sent = count, 0
+        self.stop_run: Callable[[str], None] = lambda why: None
+
+    def start(self, now_ns: int) -> None:
+        self.port.arm_timer(now_ns + MS, "send")
+
+    def on_timer(self, tag: str, now_ns: int) -> None:
+        self.port.send(Frame(0x181, bytes([self.sent])))
+        self.sent += 1
+        if self.sent < self.count:
+            self.port.arm_timer(now_ns + MS, tag)
+        else:
+            self.stop_run("all sent")
+
+
+def test_a_frame_whose_echo_never_comes_is_logged_and_counted(tmp_path: Path) -> None:
+    """Frames 3 and 4 lose their echoes mid-run (frame 5's comes first), frame 9, the last,
+    at the end: the three are still in the log, as events with all they were, at their tx
+    times, and counted; /can/frames holds the seven the bus echoed. Nothing here depends on
+    timing: the virtual bus echoes every other frame at once."""
+    channel, lost = f"echo-{os.getpid()}-{time.monotonic_ns()}", {3, 4, 9}
+    log_path = tmp_path / "echo.mcap"
+    counter = _Counter(10)
+    with (_EchoLosingBus(channel, lambda m: m.data[0] in lost) as bus,
+          can.Bus(interface="virtual", channel=channel) as peer,
+          RunLogWriter(log_path) as log):
+        runner = _runner(bus, [counter], log=log)
+        counter.stop_run = runner.request_stop
+        result = runner.run()
+        heard = [bytes(m.data) for m in iter(lambda: peer.recv(0), None)]
+    assert heard == [bytes([i]) for i in range(10)]  # the bus lost no frame, only echoes
+    assert (result.sent, result.logged, result.unconfirmed) == (10, 7, 3)
+    frames = [tf for tf in read_frames(log_path) if tf.sender == "counter"]
+    assert [tf.frame.data[0] for tf in frames] == [0, 1, 2, 5, 6, 7, 8]
+    events = [m for _, m in read_topic(log_path, "/events") if m["kind"] == "echo lost"]
+    assert [(e["can_id"], e["data"], e["sender"], e["is_extended"], e["is_remote"])
+            for e in events] == [(0x181, f"{i:02x}", "counter", False, False) for i in (3, 4, 9)]
+    assert [e["detail"] for e in events] == 2 * ["the echo of a later frame of its ID came "
+                                                 "first"] + ["no echo by the end of the run"]
+    # at their tx times: after the frame sent before them, before the one sent after
+    tx = {tf.frame.data[0]: tf.tx_ns for tf in frames}
+    at = {int(e["data"], 16): e["t_ns"] for e in events}
+    assert tx[2] < at[3] < at[4] < tx[5] and tx[8] < at[9]
+    lines = [m["message"] for _, m in read_topic(log_path, "/log")]
+    assert sum("0x181" in line and "echo never came" in line for line in lines) == 3
 
 
 @pytest.mark.realtime
