@@ -24,12 +24,11 @@ rig.logs.run_config reads them from there (:func:`sim_config_of` takes either).
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import asdict, dataclass
 
 from rig.errors import ConfigError, LogFormatError
 from rig.logs.run_config import LoggedConfig, rebuild
-from rig.rig_config import RigConfig
+from rig.rig_config import RigConfig, finite_non_negative
 
 
 @dataclass(frozen=True)
@@ -43,9 +42,7 @@ class SimConfig:
     def __post_init__(self) -> None:
         if self.plant_step_ns <= 0:
             raise ConfigError(f"plant_step_ns must be positive, got {self.plant_step_ns}")
-        if not (math.isfinite(self.encoder_noise_counts) and self.encoder_noise_counts >= 0):
-            raise ConfigError(f"encoder noise must be finite and not negative, got "
-                              f"{self.encoder_noise_counts!r}")
+        finite_non_negative(self.encoder_noise_counts, "encoder noise")
 
     def check(self, rig: RigConfig) -> None:
         """ConfigError unless ``rig``'s control period is a whole number of plant steps."""

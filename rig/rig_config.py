@@ -38,6 +38,13 @@ def seconds_to_ns(seconds: float, what: str) -> int:
     return round(seconds * NS)
 
 
+def finite_non_negative(value: float, what: str) -> float:
+    """``value`` when finite and not negative; ConfigError naming ``what`` otherwise."""
+    if not (math.isfinite(value) and value >= 0):
+        raise ConfigError(f"{what} must be finite and not negative, got {value!r}")
+    return value
+
+
 @dataclass(frozen=True)
 class RigConfig:
     """The rig around the plant. Times in integer ns, rates in bit/s."""

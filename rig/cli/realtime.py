@@ -160,7 +160,10 @@ def _drive(args: argparse.Namespace) -> int:
 
 def _control(args: argparse.Namespace) -> int:
     from rig.realtime.control_side import run_control
-    from rig.rig_config import ControllerConfig
+    from rig.rig_config import ControllerConfig, finite_non_negative
+
+    # a rig option every side takes; the simulated encoders' only, still refused when bad
+    finite_non_negative(args.encoder_noise, "encoder noise")
 
     if args.gains is not None:
         if args.lqr or args.zeta is not None or args.wn is not None:

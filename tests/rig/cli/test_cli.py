@@ -51,6 +51,10 @@ def test_simulate_with_a_delay_beyond_the_margin_reports_the_fall() -> None:
     (["simulate", "--theta1", "45"], "fall angle"),
     (["model", "--param", "m1=-2"], "m1"),
     (["tune", "--executor", "warp://x"], "unknown executor"),
+    # the simulation's option, taken by every side: each refuses a bad one
+    (["simulate", "--encoder-noise", "-1"], "encoder noise must be finite and not negative"),
+    (["drive", "--encoder-noise", "-1"], "encoder noise must be finite and not negative"),
+    (["control", "--encoder-noise", "-1"], "encoder noise must be finite and not negative"),
 ])
 def test_bad_options_give_one_clear_line(args: list[str], message: str,
                                          capsys: pytest.CaptureFixture[str]) -> None:
