@@ -310,6 +310,9 @@ class RealTimeRunner:
                     now = self.clock_ns = clock.now_ns()
                 else:
                     now = after
+            while early:  # taken off the bus with a timer that stopped the run: logged only
+                rx, frame = early.popleft()
+                self._arrive(frame, rx, now, deliver=False)
             failed = False
         finally:
             try:

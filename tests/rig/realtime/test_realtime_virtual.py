@@ -208,13 +208,15 @@ class _EchoLosingBus(VirtualBus):
 
 
 class _Counter(Node):
-    """Sends frames 0x181 [0], [1], ... [count - 1], one a millisecond, then stops the run."""
+    """Sends frames 0x181 [0], [1], ... [count - 1], one a millisecond, then stops the run;
+    ``sent_at``: the run clock read just after each send."""
 
     name = "counter"
 
     def __init__(self, count: int) -> None:
         super().__init__()
         self.count, self.sent = count, 0
+        self.sent_at: list[int] = []
         self.stop_run: Callable[[str], None] = lambda why: None
 
     def start(self, now_ns: int) -> None:
@@ -222,6 +224,7 @@ class _Counter(Node):
 
     def on_timer(self, tag: str, now_ns: int) -> None:
         self.port.send(Frame(0x181, bytes([self.sent])))
+        self.sent_at.append(self.port.now_ns())
         self.sent += 1
         if self.sent < self.count:
             self.port.arm_timer(now_ns + MS, tag)
@@ -253,12 +256,49 @@ def test_a_frame_whose_echo_never_comes_is_logged_and_counted(tmp_path: Path) ->
             for e in events] == [(0x181, f"{i:02x}", "counter", False, False) for i in (3, 4, 9)]
     assert [e["detail"] for e in events] == 2 * ["the echo of a later frame of its ID came "
                                                  "first"] + ["no echo by the end of the run"]
-    # at their tx times: after the frame sent before them, before the one sent after
+    # at their tx times, in send order (a late wake-up may send two at one tx time), and
+    # not when the loss was found (after the next echo came, or at the end)
     tx = {tf.frame.data[0]: tf.tx_ns for tf in frames}
     at = {int(e["data"], 16): e["t_ns"] for e in events}
-    assert tx[2] < at[3] < at[4] < tx[5] and tx[8] < at[9]
+    assert tx[2] <= at[3] <= at[4] <= tx[5] and tx[8] <= at[9]
+    assert all(at[i] <= counter.sent_at[i] for i in lost)
     lines = [m["message"] for _, m in read_topic(log_path, "/log")]
     assert sum("0x181" in line and "echo never came" in line for line in lines) == 3
+
+
+class _LateSenderThenStop(Node):
+    """Two timers due at one instant: the first sends three frames 2 ms late (a slow handler),
+    the second stops the run. The echoes are on the bus when the second fires, received after
+    its due time: taken off the bus with it, not handled (the run stopped), but logged."""
+
+    name = "late"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.stop_run: Callable[[str], None] = lambda why: None
+
+    def start(self, now_ns: int) -> None:
+        self.port.arm_timer(now_ns + MS, "send")
+        self.port.arm_timer(now_ns + MS, "stop")
+
+    def on_timer(self, tag: str, now_ns: int) -> None:
+        if tag == "stop":
+            self.stop_run("stopped")
+            return
+        time.sleep(0.002)
+        for i in range(3):
+            self.port.send(Frame(0x182, bytes([i])))
+
+
+def test_echoes_taken_with_the_timer_that_stops_the_run_are_logged(tmp_path: Path) -> None:
+    log_path = tmp_path / "late.mcap"
+    node = _LateSenderThenStop()
+    with open_bus(_virtual(delay_stage=False)) as bus, RunLogWriter(log_path) as log:
+        runner = _runner(bus, [node], log=log)
+        node.stop_run = runner.request_stop
+        result = runner.run()
+    assert (result.sent, result.logged, result.unconfirmed) == (3, 3, 0)
+    assert [tf.frame.data for tf in read_frames(log_path)] == [b"\x00", b"\x01", b"\x02"]
 
 
 @pytest.mark.realtime
