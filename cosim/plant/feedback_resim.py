@@ -41,6 +41,7 @@ from dataclasses import dataclass
 from cosim.devices.nodes import SimulatedDrive, SimulatedEncoder
 from cosim.plant.fmu_plant import Plant, plant_for
 from cosim.plant.resim import FrameFeed
+from cosim.sim_config import sim_config_of
 from cosim.virtual.master import VirtualTimeMaster
 from rig.bus.frames import Frame, TimedFrame
 from rig.bus.node import Interposed, Node, NodePort
@@ -381,12 +382,13 @@ def resimulate_feedback(path: PathLike, *, plant: Plant | None = None,
                           "restarted at every SYNC predicts nothing")
     signals = tuple(SignalAgreement(name, unit, int(limits[name]))
                     for name, unit, _, _ in SIGNALS)
-    with plant_for(plant, rig.plant_step_ns) as plant:
+    sim = sim_config_of(logged_cfg)
+    with plant_for(plant, sim.plant_step_ns) as plant:
         plant.start(params, (0.0,) * 6)  # at rest until the first restart
-        master = VirtualTimeMaster(plant, rig)
+        master = VirtualTimeMaster(plant, rig, sim)
         devices: list[SimulatedDrive | SimulatedEncoder] = [
-            SimulatedDrive(rig, master), SimulatedEncoder(rig, master, upper=False),
-            SimulatedEncoder(rig, master, upper=True)]
+            SimulatedDrive(rig, master), SimulatedEncoder(rig, master, upper=False, sim=sim),
+            SimulatedEncoder(rig, master, upper=True, sim=sim)]
         restart = _Restart(master, plant, params, rig, devices, logged, horizon_ns)
         compare = _Compare(logged, restart, signals)
         # the restart sees each SYNC before the devices; what they send goes nowhere

@@ -23,14 +23,16 @@ from typing import Any
 
 from cosim.devices.nodes import SimulatedDrive, SimulatedEncoder
 from cosim.plant.fmu_plant import Plant, plant_for
+from cosim.sim_config import sim_config_of
 from cosim.virtual.episode import start_state
 from cosim.virtual.master import VirtualTimeMaster
 from rig.bus.frames import TimedFrame
 from rig.errors import LogFormatError
 from rig.logs.reader import read_frames, read_topic
 from rig.logs.run_config import read_logged_config
-from rig.logs.writer import STATE_FIELDS, TOPIC_STATE
+from rig.logs.writer import TOPIC_STATE
 from rig.plant_params import PlantParams
+from rig.plant_state import STATE_NAMES
 
 PathLike = str | os.PathLike[str]
 
@@ -120,18 +122,19 @@ def resimulate_plant(path: PathLike, *, plant: Plant | None = None,
     recorded = [(t - origin, msg) for t, msg in read_topic(path, TOPIC_STATE)]
     if not recorded:
         raise LogFormatError(f"{os.fspath(path)} has no {TOPIC_STATE} messages to compare")
-    with plant_for(plant, logged.rig.plant_step_ns) as plant:
+    sim = sim_config_of(logged)
+    with plant_for(plant, sim.plant_step_ns) as plant:
         plant.start(params or logged_params, _initial_state(episode))
         trajectory: dict[int, tuple[float, ...]] = {}
 
         def keep(t_ns: int, s: tuple[float, ...]) -> None:
             trajectory[t_ns] = s
 
-        master = VirtualTimeMaster(plant, logged.rig, observer=keep)
+        master = VirtualTimeMaster(plant, logged.rig, sim, observer=keep)
         forces = _ForceLog(master)
         nodes = [SimulatedDrive(logged.rig, forces),
-                 SimulatedEncoder(logged.rig, master, upper=False),
-                 SimulatedEncoder(logged.rig, master, upper=True)]
+                 SimulatedEncoder(logged.rig, master, upper=False, sim=sim),
+                 SimulatedEncoder(logged.rig, master, upper=True, sim=sim)]
         master.add_nodes(nodes)
         frames = (tf._replace(tx_ns=tf.tx_ns - origin, rx_ns=tf.rx_ns - origin)
                   for tf in read_frames(path))
@@ -149,7 +152,7 @@ def _worse(d: float, worst: float) -> bool:
 def _compare(recorded: list[tuple[int, dict[str, Any]]],
              trajectory: dict[int, tuple[float, ...]], changes: list[tuple[int, float]],
              same_fmu: bool) -> PlantResimReport:
-    worst = dict.fromkeys(STATE_FIELDS, 0.0)
+    worst = dict.fromkeys(STATE_NAMES, 0.0)
     worst_any, worst_t, worst_f = 0.0, 0, 0.0
     force, i = 0.0, 0
     for t_ns, msg in recorded:
@@ -157,7 +160,7 @@ def _compare(recorded: list[tuple[int, dict[str, Any]]],
         if s is None:
             raise LogFormatError(f"a recorded plant state at t={t_ns} ns lies off the plant's "
                                  "communication grid")
-        for name, value in zip(STATE_FIELDS, s, strict=True):
+        for name, value in zip(STATE_NAMES, s, strict=True):
             d = abs(value - float(msg[name]))
             if _worse(d, worst[name]):
                 worst[name] = d

@@ -117,8 +117,9 @@ class VirtualNetwork(canopen.Network):
 
 def loop_start_ns(rig: RigConfig, after_ns: int) -> int:
     """The first instant at or after ``after_ns`` on the devices' timer grid (a common
-    multiple of the heartbeat period, the control period and the plant step), ns."""
-    grid = math.lcm(rig.heartbeat_period_ns, rig.control_period_ns, rig.plant_step_ns)
+    multiple of the heartbeat period and the control period, hence of the plant step, which
+    divides the control period: cosim.sim_config), ns."""
+    grid = math.lcm(rig.heartbeat_period_ns, rig.control_period_ns)
     return -(-after_ns // grid) * grid
 
 

@@ -23,6 +23,7 @@ from typing import Any
 
 from cosim.plant.fmu_plant import Plant
 from cosim.plant.stepper import PlantStepper, StepObserver
+from cosim.sim_config import SimConfig
 from cosim.virtual.bus import VirtualCanBus
 from rig.bus.delivery import Delivery
 from rig.bus.frames import Frame
@@ -78,8 +79,8 @@ class _Port:
 class VirtualTimeMaster:
     """Runs plant, nodes and bus together. Plant-side nodes get ``self`` as their PlantAccess."""
 
-    def __init__(self, plant: Plant, rig: RigConfig, *, log: RunLogWriter | None = None,
-                 observer: StepObserver | None = None) -> None:
+    def __init__(self, plant: Plant, rig: RigConfig, sim: SimConfig, *,
+                 log: RunLogWriter | None = None, observer: StepObserver | None = None) -> None:
         self.plant = plant
         self.rig = rig
         self.log = log
@@ -92,7 +93,7 @@ class VirtualTimeMaster:
         self._nodes: list[Node] = []
         self._unstarted: list[Node] = []
         self._delivery = Delivery(())  # rig.bus.delivery: the one rule of both clocks
-        self._step = rig.plant_step_ns
+        self._step = sim.plant_step_ns
         self._observer = observer
         self._stepper: PlantStepper | None = None  # made when the plant starts (run)
         self._force = 0.0  # set before the plant started

@@ -223,6 +223,7 @@ def _check(args: argparse.Namespace, log: Path) -> int:
 def _plant(args: argparse.Namespace, log: Path) -> int:
     from cosim.plant.fmu_plant import Plant
     from cosim.plant.resim import resimulate_plant
+    from cosim.sim_config import sim_config_of
     from rig.logs.reader import topics
     from rig.logs.run_config import read_logged_config
     from rig.logs.writer import TOPIC_STATE
@@ -232,7 +233,7 @@ def _plant(args: argparse.Namespace, log: Path) -> int:
     logged = read_logged_config(log)
     params = (logged.require_plant()[0].with_values(**dict(args.param)).validated()
               if args.param else None)
-    with Plant(fmi_version=args.fmi, step_ns=logged.rig.plant_step_ns) as plant:
+    with Plant(fmi_version=args.fmi, step_ns=sim_config_of(logged).plant_step_ns) as plant:
         report = resimulate_plant(log, plant=plant, params=params)
     ok = report.max_state_deviation <= args.tolerance and report.max_force_deviation_n == 0
     if args.json:
@@ -251,6 +252,7 @@ def _plant_feedback(args: argparse.Namespace, log: Path) -> int:
     """``replay --plant`` on a log without plant states (cosim.plant.feedback_resim)."""
     from cosim.plant.feedback_resim import resimulate_feedback
     from cosim.plant.fmu_plant import Plant
+    from cosim.sim_config import sim_config_of
     from rig.logs.run_config import read_logged_config
     from rig.plant_params import PlantParams
     from rig.rig_config import seconds_to_ns
@@ -258,7 +260,7 @@ def _plant_feedback(args: argparse.Namespace, log: Path) -> int:
     logged = read_logged_config(log)
     params = ((logged.params or PlantParams()).with_values(**dict(args.param)).validated()
               if args.param else None)
-    with Plant(fmi_version=args.fmi, step_ns=logged.rig.plant_step_ns) as plant:
+    with Plant(fmi_version=args.fmi, step_ns=sim_config_of(logged).plant_step_ns) as plant:
         report = resimulate_feedback(log, plant=plant, params=params,
                                      horizon_ns=seconds_to_ns(args.horizon, "--horizon"),
                                      tolerance=dict(args.feedback_tolerance))

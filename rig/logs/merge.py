@@ -36,7 +36,8 @@ from rig.logs.reader import (
     read_metadata,
     read_topics,
 )
-from rig.logs.writer import STATE_FIELDS, TOPIC_STATE, RunLogWriter
+from rig.logs.writer import TOPIC_STATE, RunLogWriter
+from rig.plant_state import STATE_NAMES
 
 #: Kinds of channel the merge writes itself (frames once, states and signals re-encoded);
 #: every other channel is copied as it is.
@@ -170,7 +171,7 @@ def _collect(path: PathLike, side: int, shift: int,
     for topic, t, msg in read_topics(path, wanted) if wanted else ():
         seq += 1
         if topic == TOPIC_STATE:
-            state = tuple(float(msg[k]) for k in STATE_FIELDS)
+            state = tuple(float(msg[k]) for k in STATE_NAMES)
             events.append((t + shift, _STATE, seq, (t + shift, state, float(msg["force_n"]),
                                                     bool(msg["at_limit"]))))
         else:  # signals: the frames topic is not among the wanted ones

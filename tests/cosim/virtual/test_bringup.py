@@ -12,6 +12,7 @@ from rig_run import CONTROLLER
 
 from cosim.devices.nodes import SimulatedDrive, SimulatedEncoder
 from cosim.plant.fmu_plant import Plant
+from cosim.sim_config import SimConfig
 from cosim.virtual.bringup import VirtualBringup, bring_up_virtual
 from cosim.virtual.episode import EpisodeConfig, EpisodeResult, run_episode
 from cosim.virtual.master import VirtualTimeMaster
@@ -126,7 +127,7 @@ def test_a_missing_device_times_out_in_virtual_time() -> None:
     rig = RigConfig()
     with Plant() as plant:
         plant.start()
-        master = VirtualTimeMaster(plant, rig)
+        master = VirtualTimeMaster(plant, rig, SimConfig())
         master.add_nodes(_devices(rig, master)[1:])  # no drive
         with pytest.raises(BringupError, match="node 1: no boot-up message within 2 s"):
             bring_up_virtual(master, rig, VirtualBringup())
@@ -137,7 +138,7 @@ def test_an_sdo_answer_lost_is_a_timeout_in_virtual_time() -> None:
     rig = RigConfig(faults=("drop:id=0x582,at=0",))
     with Plant() as plant:
         plant.start()
-        master = VirtualTimeMaster(plant, rig)
+        master = VirtualTimeMaster(plant, rig, SimConfig())
         nodes, _ = with_faults(_devices(rig, master), rig)
         master.add_nodes(nodes)
         with pytest.raises(BringupError, match=r"node 2: reading 0x1000:00 .* no SDO response"):

@@ -13,24 +13,33 @@ import signal
 import statistics
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import can
 import pytest
+from can.interfaces.virtual import VirtualBus
 from rig_run import CONTROLLER, THETA1_AGREEMENT_DEG, real_vs_virtual_theta1
 
 from cosim.plant.resim import resimulate_plant
 from cosim.realtime.episode import run_realtime_episode
+from cosim.sim_config import SimConfig
 from cosim.virtual.episode import EpisodeConfig
 from rig.bus.config import BusOptions, open_bus
 from rig.bus.delay_stage import DelayStage
 from rig.bus.frames import Frame
 from rig.bus.node import Node
 from rig.bus.vcan import kernel_has_can
-from rig.cli.launcher import control_argv, drive_argv, rig_argv, run_realtime_processes
+from rig.cli.launcher import (
+    control_argv,
+    drive_argv,
+    rig_argv,
+    run_realtime_processes,
+    sim_argv,
+)
 from rig.cli.main import main, parse_args
-from rig.cli.simulate import rig_config
+from rig.cli.simulate import rig_config, sim_config
 from rig.errors import BusError, ConfigError
 from rig.logs.events import EventLog
 from rig.logs.foxglove import PlantView
@@ -182,6 +191,119 @@ def _now_plus(seconds: float) -> int:
     return round(seconds * 1e9)  # RunClock() counts from its creation: ~ run start
 
 
+class _EchoLosingBus(VirtualBus):
+    """python-can's virtual bus with one fault: the echo of each frame ``lose`` picks never
+    comes back to this bus; the frame still reaches every other bus on the channel."""
+
+    def __init__(self, channel: str, lose: Callable[[can.Message], bool]) -> None:
+        super().__init__(channel=channel, receive_own_messages=True)
+        self._lose = lose
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if not self._lose(msg):
+            super().send(msg, timeout)
+            return
+        self.receive_own_messages = False
+        try:
+            super().send(msg, timeout)
+        finally:
+            self.receive_own_messages = True
+
+
+class _Counter(Node):
+    """Sends frames 0x181 [0], [1], ... [count - 1], one a millisecond, then stops the run;
+    ``sent_at``: the run clock read just after each send."""
+
+    name = "counter"
+
+    def __init__(self, count: int) -> None:
+        super().__init__()
+        self.count, self.sent = count, 0
+        self.sent_at: list[int] = []
+        self.stop_run: Callable[[str], None] = lambda why: None
+
+    def start(self, now_ns: int) -> None:
+        self.port.arm_timer(now_ns + MS, "send")
+
+    def on_timer(self, tag: str, now_ns: int) -> None:
+        self.port.send(Frame(0x181, bytes([self.sent])))
+        self.sent_at.append(self.port.now_ns())
+        self.sent += 1
+        if self.sent < self.count:
+            self.port.arm_timer(now_ns + MS, tag)
+        else:
+            self.stop_run("all sent")
+
+
+def test_a_frame_whose_echo_never_comes_is_logged_and_counted(tmp_path: Path) -> None:
+    """Frames 3 and 4 lose their echoes mid-run (frame 5's comes first), frame 9, the last,
+    at the end: the three are still in the log, as events with all they were, at their tx
+    times, and counted; /can/frames holds the seven the bus echoed. Nothing here depends on
+    timing: the virtual bus echoes every other frame at once."""
+    channel, lost = f"echo-{os.getpid()}-{time.monotonic_ns()}", {3, 4, 9}
+    log_path = tmp_path / "echo.mcap"
+    counter = _Counter(10)
+    with (_EchoLosingBus(channel, lambda m: m.data[0] in lost) as bus,
+          can.Bus(interface="virtual", channel=channel) as peer,
+          RunLogWriter(log_path) as log):
+        runner = _runner(bus, [counter], log=log)
+        counter.stop_run = runner.request_stop
+        result = runner.run()
+        heard = [bytes(m.data) for m in iter(lambda: peer.recv(0), None)]
+    assert heard == [bytes([i]) for i in range(10)]  # the bus lost no frame, only echoes
+    assert (result.sent, result.logged, result.unconfirmed) == (10, 7, 3)
+    frames = [tf for tf in read_frames(log_path) if tf.sender == "counter"]
+    assert [tf.frame.data[0] for tf in frames] == [0, 1, 2, 5, 6, 7, 8]
+    events = [m for _, m in read_topic(log_path, "/events") if m["kind"] == "echo lost"]
+    assert [(e["can_id"], e["data"], e["sender"], e["is_extended"], e["is_remote"])
+            for e in events] == [(0x181, f"{i:02x}", "counter", False, False) for i in (3, 4, 9)]
+    assert [e["detail"] for e in events] == 2 * ["the echo of a later frame of its ID came "
+                                                 "first"] + ["no echo by the end of the run"]
+    # at their tx times, in send order (a late wake-up may send two at one tx time), and
+    # not when the loss was found (after the next echo came, or at the end)
+    tx = {tf.frame.data[0]: tf.tx_ns for tf in frames}
+    at = {int(e["data"], 16): e["t_ns"] for e in events}
+    assert tx[2] <= at[3] <= at[4] <= tx[5] and tx[8] <= at[9]
+    assert all(at[i] <= counter.sent_at[i] for i in lost)
+    lines = [m["message"] for _, m in read_topic(log_path, "/log")]
+    assert sum("0x181" in line and "echo never came" in line for line in lines) == 3
+
+
+class _LateSenderThenStop(Node):
+    """Two timers due at one instant: the first sends three frames 2 ms late (a slow handler),
+    the second stops the run. The echoes are on the bus when the second fires, received after
+    its due time: taken off the bus with it, not handled (the run stopped), but logged."""
+
+    name = "late"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.stop_run: Callable[[str], None] = lambda why: None
+
+    def start(self, now_ns: int) -> None:
+        self.port.arm_timer(now_ns + MS, "send")
+        self.port.arm_timer(now_ns + MS, "stop")
+
+    def on_timer(self, tag: str, now_ns: int) -> None:
+        if tag == "stop":
+            self.stop_run("stopped")
+            return
+        time.sleep(0.002)
+        for i in range(3):
+            self.port.send(Frame(0x182, bytes([i])))
+
+
+def test_echoes_taken_with_the_timer_that_stops_the_run_are_logged(tmp_path: Path) -> None:
+    log_path = tmp_path / "late.mcap"
+    node = _LateSenderThenStop()
+    with open_bus(_virtual(delay_stage=False)) as bus, RunLogWriter(log_path) as log:
+        runner = _runner(bus, [node], log=log)
+        node.stop_run = runner.request_stop
+        result = runner.run()
+    assert (result.sent, result.logged, result.unconfirmed) == (3, 3, 0)
+    assert [tf.frame.data for tf in read_frames(log_path)] == [b"\x00", b"\x01", b"\x02"]
+
+
 @pytest.mark.realtime
 def test_a_silent_other_side_stops_the_run_with_a_clear_reason() -> None:
     options = _virtual(delay_stage=False)
@@ -286,8 +408,9 @@ def test_buses_that_cannot_open_say_why() -> None:
 def test_side_command_lines_rebuild_the_configuration() -> None:
     cfg = EpisodeConfig(controller=ControllerConfig(gains=(1.5, -2.0, 3.25, 4.0, -5.0, 6.125),
                                                     max_force_n=80.0, description="mine"),
-                        rig=RigConfig(seed=3, encoder_noise_counts=0.5, control_period_ns=4 * MS,
+                        rig=RigConfig(seed=3, control_period_ns=4 * MS,
                                       bitrate=250_000).with_delay(0.012, 0.003),
+                        sim=SimConfig(encoder_noise_counts=0.5),
                         params=PlantParams(m1=0.4), duration_s=2.5, theta1_deg=2.0)
     bus = BusOptions(interface="socketcan", channel="vcan7", delay_stage=True)
     drive = parse_args(drive_argv(cfg, bus, log=Path("d.mcap"), clock=(42, -7),
@@ -298,12 +421,15 @@ def test_side_command_lines_rebuild_the_configuration() -> None:
         assert rig_config(args) == cfg.rig
         assert (args.epoch_ns, args.clock_offset_ns) == (42, -7)
         assert (args.interface, args.channel, args.delay_stage) == ("socketcan", "vcan7", True)
+    assert sim_config(drive) == cfg.sim  # the drive side's; the control side has no use for it
     assert dict(drive.param) == {"m1": 0.4}
     assert (drive.duration, drive.theta1, drive.theta2) == (2.5, 2.0, 3.0)
     assert control.gains == cfg.controller.gains and control.max_force == 80.0
     assert control.description == "mine"
     with pytest.raises(ConfigError, match="cannot pass"):
         rig_argv(RigConfig(apply_at_sync=True))
+    with pytest.raises(ConfigError, match="cannot pass"):
+        sim_argv(SimConfig(plant_step_ns=MS // 2))
 
 
 def _side_log(path: Path, side: str, epoch_ns: int, frames: list[tuple[int, int, int]]) -> None:
@@ -503,7 +629,7 @@ class _LaggingBus(can.BusABC):
         super().shutdown()
 
 
-class _Counter(Node):
+class _TickCounter(Node):
     """Boots (a frame at its start, as rig nodes do), then every 5 ms sends how many 0x101
     frames it heard: its output depends on the order in which frames and timer were handled."""
 
@@ -537,7 +663,7 @@ def test_frames_handled_after_a_later_timer_replay_in_the_order_handled(tmp_path
           can.Bus(interface="virtual", channel=channel) as peer,
           RunLogWriter(log_path) as log):
         clock = RunClock()
-        counter = _Counter()
+        counter = _TickCounter()
         runner = RealTimeRunner(bus, [counter], rig=RigConfig(), clock=clock, log=log)
         stop = threading.Event()
 
@@ -560,13 +686,13 @@ def test_frames_handled_after_a_later_timer_replay_in_the_order_handled(tmp_path
     events = [m for _, m in read_topic(log_path, "/events") if m["kind"] == "handled_late"]
     assert result.handled_late == len(events) > 0
     assert all(e["nodes"] == ["counter"] and e["timer_after_ns"] > 0 for e in events)
-    report = check_node(log_path, _Counter(), wall_clock=True)
+    report = check_node(log_path, _TickCounter(), wall_clock=True)
     assert report.ok, report.describe()
     assert report.recorded > 40  # ~60 ticks in 0.3 s, and the boot frame
     # in time order alone (the late frames before the timers they followed), it differs
     frames = sorted(read_frames(log_path), key=lambda tf: tf.rx_ns)
     start = min(tf.tx_ns for tf in frames if tf.sender == "counter")
-    port, recorded, *_ = rerun_node(_Counter(), frames, log_path, start_ns=start)
+    port, recorded, *_ = rerun_node(_TickCounter(), frames, log_path, start_ns=start)
     ticks = [tf.frame.data for tf in port.sent if tf.frame.can_id == 0x181]
     logged = [tf.frame.data for tf in recorded if tf.frame.can_id == 0x181]
     n = min(len(ticks), len(logged))
