@@ -1,8 +1,10 @@
 """A whole episode in real time in one process: both sides' nodes on one runner and one bus.
 
 For buses that only connect objects inside one process (python-can's ``virtual``) and for a
-quick check of the real-time path without a second process. The nodes, the plant stepping and
-the verdict are those of the two-process rig (cosim.realtime.plant_side, rig.realtime.control_side).
+quick check of the real-time path without a second process. The nodes, the plant stepping, the
+faults (rig.bus.faults: all of them, as every node runs here) and the verdict are those of the
+two-process rig (cosim.realtime.plant_side, rig.realtime.control_side); the result's ``safety``
+is the virtual episode's report (rig.control.supervision.safety_report).
 
 Call sequence: ``run_realtime_episode(cfg, bus, log_path=...)`` once -> EpisodeResult (with
 ``controller`` filled and a ``realtime`` entry in the log's summary).
@@ -17,7 +19,9 @@ from cosim.realtime.plant_side import PlantSide, log_fall, plant_result
 from cosim.virtual.episode import EpisodeConfig, EpisodeResult, config_record, provenance
 from rig.bus.config import BusOptions, open_bus
 from rig.bus.delay_stage import DelayStage
+from rig.bus.faults import with_faults
 from rig.control.controller import ControllerNode
+from rig.control.supervision import safety_report
 from rig.logs.loop_delay import measure_loop_delays
 from rig.logs.run_meta import realtime_fields
 from rig.realtime.clock import RunClock
@@ -43,8 +47,10 @@ def run_realtime_episode(cfg: EpisodeConfig, bus: BusOptions, *, log_path: Path 
             clock = RunClock()
             side = PlantSide.build(plant, cfg, log)
             controller, master = ControllerNode(cfg.rig, cfg.controller), NetworkMaster()
+            nodes = [*side.nodes, controller, master]
+            faulty, faults = with_faults(nodes, cfg.rig)  # --fault: rig.bus.faults
             runner = RealTimeRunner(
-                can_bus, [*side.nodes, controller, master], rig=cfg.rig, clock=clock, log=log,
+                can_bus, faulty, rig=cfg.rig, clock=clock, log=log,
                 delay_stage=DelayStage(cfg.rig) if bus.delay_stage else None,
                 tick=side.access.tick, period_tag="sync", os_realtime=granted)
             side.wire(runner)
@@ -61,6 +67,9 @@ def run_realtime_episode(cfg: EpisodeConfig, bus: BusOptions, *, log_path: Path 
             result = plant_result(side.access, outcome, side.drive.summary())
             log_fall(runner, side.access, result)
             result.controller = controller.summary()
+            result.safety = safety_report({n.name: n.summary() for n in nodes},
+                                          side.drive.applied, controller.sent,
+                                          faults.summary() if faults is not None else None)
             if log is not None:
                 result.log_path = str(log_path)
                 log.close({**result.as_dict(), "realtime": outcome.as_dict(),

@@ -11,6 +11,11 @@ The run ends after the duration of plant time, when the pendulum falls, on the c
 STOP, when the controller goes silent, or on SIGINT/SIGTERM. Unless the controller stopped the
 network, the drive then reports STOPPED in a last heartbeat, which ends the control side too.
 
+Faults (``--fault``, rig.bus.faults) apply to this side's nodes; a ``node=`` of the controller's
+side applies there. The side injects the spoof, babble and fuzz frames unless told that another
+process does (``inject_faults``). Its summary has every node's, the faults it injected, and
+(record ``rpdo1``) the RPDO1 payloads the drive applied, for the run's safety report.
+
 Call sequence: ``run_drive(run, bus, ...)`` once -> :class:`rig.realtime.runner.SideOutcome`.
 """
 
@@ -44,9 +49,12 @@ from rig.canopen.protocol import (
     NodeId,
     decode_nmt,
 )
+from rig.control.controller import ControllerNode
+from rig.control.supervision import payloads_text
 from rig.logs.run_meta import realtime_fields
 from rig.logs.writer import RunLogWriter
 from rig.realtime.clock import RunClock
+from rig.realtime.control_side import NetworkMaster
 from rig.realtime.priority import enter_realtime
 from rig.realtime.runner import (
     RealTimeRunner,
@@ -216,10 +224,11 @@ def log_fall(runner: RealTimeRunner, access: RealTimePlant, result: EpisodeResul
 def run_drive(run: PlantRunConfig, bus: BusOptions, *, log_path: Path | None = None,
               epoch_ns: int | None = None, clock_offset_ns: int | None = None,
               ready_file: Path | None = None, startup_timeout_s: float = 30.0,
-              rt_priority: int = 0) -> SideOutcome:
+              rt_priority: int = 0, inject_faults: bool = True) -> SideOutcome:
     """Run the plant side until it ends (see the module docstring); writes ``log_path``.
 
     ``rt_priority`` > 0: first ask for SCHED_FIFO and locked memory (rig.realtime.priority).
+    ``inject_faults``: send the injected fault frames (False: another process does).
 
     ``ready_file`` is written once the bus is open and the FMU loaded, for a launcher that
     must not start the controller before (its NMT START would be missed).
@@ -232,8 +241,10 @@ def run_drive(run: PlantRunConfig, bus: BusOptions, *, log_path: Path | None = N
               open_log(log_path, state_encoding="ros1", frame_id=bus.channel) as log):
             clock = RunClock(epoch_ns, clock_offset_ns)
             side = PlantSide.build(plant, run, log)
+            nodes, faults = with_faults(side.nodes, run.rig, inject=inject_faults,
+                                        elsewhere=(ControllerNode.name, NetworkMaster.name))
             runner = RealTimeRunner(
-                can_bus, with_faults(side.nodes, run.rig)[0], rig=run.rig, clock=clock, log=log,
+                can_bus, nodes, rig=run.rig, clock=clock, log=log,
                 delay_stage=DelayStage(run.rig) if bus.delay_stage else None,
                 tick=side.access.tick, remote="the controller",
                 startup_timeout_ns=seconds_to_ns(startup_timeout_s, "startup timeout"),
@@ -250,8 +261,11 @@ def run_drive(run: PlantRunConfig, bus: BusOptions, *, log_path: Path | None = N
             result = plant_result(side.access, outcome, side.drive.summary())
             log_fall(runner, side.access, result)
             summary = {"side": "drive", "result": result.as_dict(), "runner": outcome.as_dict(),
-                       "plant_origin_ns": side.access.origin_ns}
+                       "plant_origin_ns": side.access.origin_ns,
+                       "nodes": {n.name: n.summary() for n in side.nodes},
+                       "faults": faults.summary() if faults is not None else None}
             if log is not None:
+                log.metadata("rpdo1", {"applied": payloads_text(side.drive.applied)})
                 log.close(summary)
         return SideOutcome("drive", outcome.stop_reason, outcome.remote_lost, summary,
                            str(log_path) if log_path else None)

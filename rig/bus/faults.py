@@ -29,14 +29,18 @@ fuzz       random frames (rig IDs and others, any DLC,        RATE, at, for
 
 ``p`` defaults to 1, ``at`` to 0 and ``for`` to the rest of the run; ``id`` and ``node`` limit
 the frame faults to frames with one of those IDs / from that node (default: all).
+
+A run split over processes (``dip-rig drive`` and ``dip-rig control``) gives every process
+the same specs, and each applies its share (:func:`with_faults`): a frame fault in the process
+of the frame's sender, so each frame passes one layer; the injected frames from one process.
 """
 
 from __future__ import annotations
 
 import random
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Final, Literal, get_args
+from typing import Any, Final, Literal, get_args
 
 from rig.bus.frames import Frame
 from rig.bus.node import Node, NodePort
@@ -49,6 +53,7 @@ FaultKind = Literal["drop", "delay", "corrupt", "duplicate", "malformed", "silen
 KINDS: Final = get_args(FaultKind)
 _FRAME_KINDS: Final = frozenset({"drop", "delay", "corrupt", "duplicate", "malformed",
                                  "silence"})
+_INJECTED_KINDS: Final = frozenset({"spoof", "babble", "fuzz"})
 _KEYS: Final[dict[str, frozenset[str]]] = {
     "drop": frozenset({"p", "id", "node", "at", "for"}),
     "delay": frozenset({"s", "p", "id", "node", "at", "for"}),
@@ -203,10 +208,12 @@ def parse_faults(texts: Sequence[str]) -> tuple[FaultSpec, ...]:
 
 
 class FaultLayer:
-    """The faults of one run and their counts. Build with :func:`with_faults`."""
+    """The faults of one run (of this process's share of it) and their counts. Build with
+    :func:`with_faults`; ``inject``: this process sends the spoof, babble and fuzz frames."""
 
-    def __init__(self, specs: Sequence[FaultSpec], seed: int) -> None:
+    def __init__(self, specs: Sequence[FaultSpec], seed: int, *, inject: bool = True) -> None:
         self.specs = tuple(specs)
+        self.inject = inject
         self._rngs = [random.Random(f"{seed}:fault:{i}:{s.text}") for i, s in enumerate(specs)]
         self._frame_specs = [(s, r) for s, r in zip(self.specs, self._rngs, strict=True)
                              if s.kind in _FRAME_KINDS]
@@ -337,8 +344,10 @@ class _Injector(Node):
         self.port.arm_timer(at_ns, tag)
 
     def start(self, now_ns: int) -> None:
+        if not self._layer.inject:
+            return
         for i, spec in enumerate(self._layer.specs):
-            if spec.kind in ("spoof", "babble", "fuzz"):
+            if spec.kind in _INJECTED_KINDS:
                 self.port.arm_timer(max(now_ns, spec.at_ns), f"inject:{i}")
 
     def on_timer(self, tag: str, now_ns: int) -> None:
@@ -384,23 +393,41 @@ class _Injector(Node):
         return self._layer.summary()
 
 
-def with_faults(nodes: Sequence[Node], rig: RigConfig
-                ) -> tuple[list[Node], FaultLayer | None]:
+def with_faults(nodes: Sequence[Node], rig: RigConfig, *, elsewhere: Collection[str] = (),
+                inject: bool = True) -> tuple[list[Node], FaultLayer | None]:
     """``nodes`` with ``rig.faults`` applied (the list to run, and the layer), or as they are.
+
+    In a run split over processes each wraps its own nodes: ``elsewhere`` names the nodes the
+    other processes run (a ``node=`` spec naming one of them applies there, not here), and
+    only the process with ``inject`` sends the spoof, babble and fuzz frames.
 
     Raises ConfigError for a bad spec or a ``node=`` that names no node.
     """
     if not rig.faults:
         return list(nodes), None
     specs = parse_faults(rig.faults)
-    names = {n.name for n in nodes}
+    names = {n.name for n in nodes} | set(elsewhere)
     for spec in specs:
         if spec.node is not None and spec.node not in names:
             raise ConfigError(f"--fault {spec.text!r}: no node {spec.node!r} "
                               f"(nodes: {', '.join(sorted(names))})")
-    layer = FaultLayer(specs, rig.seed)
+    layer = FaultLayer(specs, rig.seed, inject=inject)
     return [*(_FaultyNode(n, layer) for n in nodes), layer.injector], layer
 
 
-__all__ = ["KINDS", "FaultLayer", "FaultSpec", "parse_fault", "parse_faults",
-           "with_faults"]
+def combined_summary(*summaries: Mapping[str, Any] | None) -> dict[str, object]:
+    """One run's :meth:`FaultLayer.summary` from those of its processes (None: a process
+    that ran no layer or left no summary): the specs, each kind's count summed."""
+    specs: list[str] = []
+    injected: dict[str, int] = {}
+    for summary in summaries:
+        if not summary:
+            continue
+        specs = specs or list(summary.get("specs", []))
+        for kind, n in dict(summary.get("injected", {})).items():
+            injected[kind] = injected.get(kind, 0) + int(n)
+    return {"specs": specs, "injected": injected} if specs else {}
+
+
+__all__ = ["KINDS", "FaultLayer", "FaultSpec", "combined_summary", "parse_fault",
+           "parse_faults", "with_faults"]

@@ -50,6 +50,13 @@ def add_plant_arguments(p: argparse.ArgumentParser) -> None:
                         "J1, J2, f, b1, b2, g, track_limit); repeatable")
 
 
+def add_fall_angle_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--fall-angle", type=float, default=30.0, metavar="DEG",
+                   help="either link beyond this is a fall, which ends the run (default 30); "
+                        "a fault run that must go on after the drive stopped: a large value, "
+                        "with --param track_limit=... for the cart")
+
+
 def plant_params(args: argparse.Namespace) -> Any:
     from rig.plant_params import PlantParams
 

@@ -21,6 +21,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import Counter
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -111,7 +112,8 @@ def drive_argv(cfg: EpisodeConfig, bus: BusOptions, *, log: Path, clock: tuple[i
                rt_priority: int = DEFAULT_PRIORITY) -> list[str]:
     return ["drive", *rig_argv(cfg.rig), *plant_argv(cfg.params), *bus_argv(bus),
             "--duration", repr(cfg.duration_s), "--theta1", repr(cfg.theta1_deg),
-            "--theta2", repr(cfg.theta2_deg), "--out", str(log), *_clock_argv(clock),
+            "--theta2", repr(cfg.theta2_deg), "--fall-angle", repr(cfg.fall_angle_deg),
+            "--out", str(log), *_clock_argv(clock),
             "--ready-file", str(ready_file), "--wait", repr(startup_timeout_s), "--force",
             "--rt-priority", str(rt_priority)]
 
@@ -122,7 +124,9 @@ def control_argv(cfg: EpisodeConfig, bus: BusOptions, *, log: Path, clock: tuple
     return ["control", *rig_argv(cfg.rig), *bus_argv(bus),
             "--gains", ",".join(repr(g) for g in c.gains), "--max-force", repr(c.max_force_n),
             "--description", c.description, "--out", str(log), *_clock_argv(clock),
-            "--wait", repr(startup_timeout_s), "--force", "--rt-priority", str(rt_priority)]
+            "--wait", repr(startup_timeout_s), "--force", "--rt-priority", str(rt_priority),
+            # the drive side sends the injected fault frames: once, not from both
+            *(["--no-fault-injection"] if cfg.rig.faults else [])]
 
 
 # --- supervision ---------------------------------------------------------------------------
@@ -252,6 +256,29 @@ def _side_summary(path: Path) -> dict[str, Any] | None:
     return out
 
 
+def sides_safety(drive: dict[str, Any], control: dict[str, Any], logs: dict[str, Path]
+                 ) -> dict[str, object]:
+    """The run's safety report (rig.control.supervision) from both sides' summaries and the
+    RPDO1 payloads their logs recorded; ``forged_commands`` None when a side left none."""
+    from rig.bus.faults import combined_summary
+    from rig.control.supervision import payloads_from_text, safety_report
+
+    payloads = {}
+    for side, key in (("drive", "applied"), ("control", "sent")):
+        try:
+            text = read_metadata(logs[side]).get("rpdo1", {}).get(key)
+        except (LogFormatError, OSError):
+            text = None
+        payloads[key] = payloads_from_text(text) if text is not None else None
+    summaries = {**drive.get("nodes", {}), "controller": control.get("controller", {})}
+    applied, sent = payloads["applied"], payloads["sent"]
+    report = safety_report(summaries, applied or Counter(), sent or Counter(),
+                           combined_summary(drive.get("faults"), control.get("faults")))
+    if applied is None or sent is None:
+        report["forged_commands"] = None
+    return report
+
+
 def run_realtime_processes(cfg: EpisodeConfig, bus: BusOptions, out: Path, *,
                            startup_timeout_s: float = 60.0,
                            rt_priority: int = DEFAULT_PRIORITY) -> RealtimeRun:
@@ -297,6 +324,7 @@ def run_realtime_processes(cfg: EpisodeConfig, bus: BusOptions, out: Path, *,
     drive, control = sides.get("drive") or {}, sides.get("control") or {}
     verdict.update(drive.get("result", {}))
     verdict["controller"] = control.get("controller", {})
+    verdict["safety"] = sides_safety(drive, control, logs)
     verdict["realtime"] = {
         "delay_made_by": delay_made_by, "exit_codes": codes,
         "drive": drive.get("runner"), "control": control.get("runner"),

@@ -18,6 +18,7 @@ from typing import Any
 from rig.bus.config import add_bus_arguments, bus_options
 from rig.cli.args import (
     add_controller_arguments,
+    add_fall_angle_argument,
     add_force_argument,
     add_plant_arguments,
     add_rig_arguments,
@@ -30,6 +31,7 @@ from rig.cli.args import (
     refuse_existing,
     rig_config,
 )
+from rig.cli.faults import add_injection_argument
 from rig.cli.summary import print_summary
 from rig.errors import ConfigError
 
@@ -50,6 +52,7 @@ def _side_arguments(p: argparse.ArgumentParser, side: str) -> None:
                    help="how long to wait for the other side to appear (default 30)")
     g.add_argument("--json", action="store_true", help="print a JSON summary")
     add_rt_priority_argument(g)
+    add_injection_argument(g)
 
 
 def add_parsers(sub: Any) -> None:
@@ -62,6 +65,7 @@ def add_parsers(sub: Any) -> None:
                    help="plant time to run, from the controller's NMT START")
     p.add_argument("--theta1", type=float, default=3.0, metavar="DEG", help="lower link tilt")
     p.add_argument("--theta2", type=float, default=3.0, metavar="DEG", help="upper link tilt")
+    add_fall_angle_argument(p)
     p.add_argument("--ready-file", type=Path, help="write this file once the bus is open")
     _side_arguments(p, "drive")
 
@@ -144,11 +148,12 @@ def _drive(args: argparse.Namespace) -> int:
 
     run = PlantRunConfig(rig=rig_config(args), params=plant_params(args),
                          duration_s=args.duration, theta1_deg=args.theta1,
-                         theta2_deg=args.theta2)
+                         theta2_deg=args.theta2, fall_angle_deg=args.fall_angle)
     outcome = run_drive(run, bus_options(args), log_path=_log_path(args, "drive"),
                         epoch_ns=args.epoch_ns, clock_offset_ns=args.clock_offset_ns,
                         ready_file=args.ready_file,
-                        startup_timeout_s=args.wait, rt_priority=args.rt_priority)
+                        startup_timeout_s=args.wait, rt_priority=args.rt_priority,
+                        inject_faults=not args.no_fault_injection)
     r = outcome.summary["result"]
     verdict = ("held upright" if r["stabilized"] else f"FELL ({r['stop_reason']})" if r["fell"]
                else "not held to the end")
@@ -184,7 +189,8 @@ def _control(args: argparse.Namespace) -> int:
                           log_path=_log_path(args, "control"), epoch_ns=args.epoch_ns,
                           clock_offset_ns=args.clock_offset_ns,
                           duration_s=args.duration, startup_timeout_s=args.wait,
-                          bringup=bringup, rt_priority=args.rt_priority)
+                          bringup=bringup, rt_priority=args.rt_priority,
+                          inject_faults=not args.no_fault_injection)
     c = outcome.summary["controller"]
     return _finish(outcome, args, f"Control side: {c['sync_cycles']} cycles, {c['commands']} "
                                   f"commands ({outcome.stop_reason}); "

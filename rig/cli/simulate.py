@@ -10,6 +10,7 @@ from typing import Any
 
 from rig.cli.args import (
     add_controller_arguments,
+    add_fall_angle_argument,
     add_force_argument,
     add_plant_arguments,
     add_rig_arguments,
@@ -31,6 +32,7 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--duration", type=float, default=10.0, metavar="SECONDS")
     p.add_argument("--theta1", type=float, default=3.0, metavar="DEG", help="lower link tilt")
     p.add_argument("--theta2", type=float, default=3.0, metavar="DEG", help="upper link tilt")
+    add_fall_angle_argument(p)
     p.add_argument("--out", type=Path, help="MCAP log path (default: logs/run-<time>.mcap)")
     p.add_argument("--no-log", action="store_true", help="do not write a log")
     add_force_argument(p)
@@ -66,7 +68,7 @@ def _simulate(args: argparse.Namespace) -> int:
     params = plant_params(args)
     cfg = EpisodeConfig(controller=controller_config(args, params), rig=rig_config(args),
                         params=params, duration_s=args.duration, theta1_deg=args.theta1,
-                        theta2_deg=args.theta2)
+                        theta2_deg=args.theta2, fall_angle_deg=args.fall_angle)
     if not args.no_log:
         refuse_existing(args.out, force=args.force)
     log_path = None if args.no_log else (args.out or default_log_path())

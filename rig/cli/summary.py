@@ -45,5 +45,6 @@ def print_safety(safety: dict[str, Any]) -> None:
         for stop in stops:
             print(f"  safe stop by {node} at {stop['t_ns'] * 1e-9:.3f} s: {stop['cause']} "
                   f"({stop['periods']:.1f} control periods after it began)")
-    print(f"  commands applied by the drive that the controller did not send: "
-          f"{safety.get('forged_commands', 0)}")
+    forged = safety.get("forged_commands", 0)
+    print("  commands applied by the drive that the controller did not send: "
+          + ("unknown (a side's log does not say)" if forged is None else str(forged)))

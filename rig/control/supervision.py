@@ -16,6 +16,7 @@ Pure logic apart from the times the node passes in (integer ns).
 
 from __future__ import annotations
 
+import json
 from collections import Counter
 from collections.abc import Mapping
 
@@ -67,6 +68,18 @@ class ControllerSupervisor:
 def forged_commands(applied: Counter[bytes], sent: Counter[bytes]) -> int:
     """RPDO1 payloads the drive applied beyond those the controller sent (0 unless forged)."""
     return sum((applied - sent).values())
+
+
+def payloads_text(payloads: Counter[bytes]) -> str:
+    """RPDO1 payload counts as JSON (``{hex: count}``), for a side's log in a run of two
+    processes: neither side alone knows both what was sent and what was applied."""
+    return json.dumps({data.hex(): n for data, n in sorted(payloads.items())},
+                      separators=(",", ":"))
+
+
+def payloads_from_text(text: str) -> Counter[bytes]:
+    """The counts :func:`payloads_text` wrote."""
+    return Counter({bytes.fromhex(data): int(n) for data, n in json.loads(text).items()})
 
 
 def safety_report(summaries: Mapping[str, Mapping[str, object]], applied: Counter[bytes],

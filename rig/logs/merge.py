@@ -1,9 +1,10 @@
 """Join the logs of a real-time run's sides into one log, as if one process had seen it all.
 
 Each side logs every frame it saw: those its own nodes sent with their tx time and the bus's
-rx time, the others as foreign (see rig.realtime.runner), its plant states or signals, and its
-metadata. The join keeps each frame once, its sender's copy where a side sent it (the copies
-share the kernel's rx time), and merges by time.
+rx time, the others as foreign (see rig.realtime.runner), its plant states or signals, its
+events (rig.logs.events: rejected frames, safe stops, injected faults) and its metadata. The
+join keeps each frame once, its sender's copy where a side sent it (the copies share the
+kernel's rx time), every event of every side, and merges by time.
 Times are shifted onto the earliest side's clock epoch (0 when one launcher gave both sides
 the same epoch). A side cut short by a SIGKILL contributes what its log kept.
 
@@ -21,6 +22,7 @@ from typing import Any
 
 from rig.bus.frames import FOREIGN
 from rig.errors import ConfigError, LogFormatError
+from rig.logs.events import TOPIC_EVENTS, EventLog
 from rig.logs.reader import channels, read_frames, read_metadata, read_topics
 from rig.logs.writer import STATE_FIELDS, TOPIC_STATE, RunLogWriter
 
@@ -59,13 +61,16 @@ def merge_logs(paths: Sequence[PathLike], out: PathLike,
     with RunLogWriter(out, state_encoding="ros1", frame_id=channel) as log:
         for name, record in records.items():
             log.metadata(name, record)
+        event_log = EventLog(log)
         for _, kind, _, args in events:
             if kind == 0:
                 log.frame(*args)
             elif kind == 1:
                 log.plant_state(*args)
-            else:
+            elif kind == 2:
                 log.signals(*args)
+            else:
+                event_log.event(*args)
         log.close(summary)
     return sides
 
@@ -80,13 +85,17 @@ def _collect(path: PathLike, shift: int, events: list[tuple[int, int, int, tuple
         frames += 1
         events.append((rx + shift, 0, seq, (frame, tx + shift, rx + shift, sender)))
     kinds = {topic: info.kind for topic, info in channels(path).items()}
-    wanted = [t for t, kind in kinds.items() if kind in ("plant_state", "signals")]
+    wanted = [t for t, kind in kinds.items() if kind in ("plant_state", "signals")
+              or t == TOPIC_EVENTS]
     for topic, t, msg in read_topics(path, wanted) if wanted else ():
         seq += 1
         if topic == TOPIC_STATE:
             state = tuple(float(msg[k]) for k in STATE_FIELDS)
             events.append((t + shift, 1, seq, (t + shift, state, float(msg["force_n"]),
                                                bool(msg["at_limit"]))))
+        elif topic == TOPIC_EVENTS:  # its /log line is written again with it
+            fields = {k: v for k, v in msg.items() if k not in ("t_ns", "source", "kind")}
+            events.append((t + shift, 3, seq, (t + shift, msg["source"], msg["kind"], fields)))
         else:  # signals: the frames topic is not among the wanted ones
             events.append((t + shift, 2, seq, (topic, t + shift, msg)))
     return frames

@@ -18,6 +18,11 @@ enabled) and raises the one-line BringupError.
 The run ends after ``duration_s`` (if given), when the drive side reports STOPPED or goes
 silent, or on SIGINT/SIGTERM.
 
+Faults (``--fault``, rig.bus.faults) apply to this side's nodes; a ``node=`` of the plant side
+(rig.bus.node.PLANT_SIDE_NODES) applies there. The side injects the spoof, babble and fuzz
+frames unless told that another process does (``inject_faults``). Its summary has the faults it
+injected, and (record ``rpdo1``) the RPDO1 payloads the controller sent.
+
 Call sequence: ``run_control(rig, controller, bus, ...)`` once -> :class:`SideOutcome`.
 """
 
@@ -34,7 +39,7 @@ from rig.bus.config import BusOptions, open_bus
 from rig.bus.delay_stage import DelayStage
 from rig.bus.faults import with_faults
 from rig.bus.frames import Frame
-from rig.bus.node import Node
+from rig.bus.node import PLANT_SIDE_NODES, Node
 from rig.canopen.protocol import (
     HEARTBEAT_BASE,
     CobId,
@@ -45,6 +50,7 @@ from rig.canopen.protocol import (
     encode_nmt,
 )
 from rig.control.controller import ControllerNode
+from rig.control.supervision import payloads_text
 from rig.logs.run_meta import library_versions, realtime_fields
 from rig.realtime.clock import RunClock
 from rig.realtime.priority import enter_realtime
@@ -131,11 +137,13 @@ def run_control(rig: RigConfig, controller: ControllerConfig, bus: BusOptions, *
                 log_path: Path | None = None, epoch_ns: int | None = None,
                 clock_offset_ns: int | None = None,
                 duration_s: float | None = None, startup_timeout_s: float = 30.0,
-                bringup: BringupOptions | None = None, rt_priority: int = 0) -> SideOutcome:
+                bringup: BringupOptions | None = None, rt_priority: int = 0,
+                inject_faults: bool = True) -> SideOutcome:
     """Run the controller side until it ends (see the module docstring); writes ``log_path``.
 
     ``bringup``: bring the devices up over SDO first (None: they were configured by hand).
     ``rt_priority`` > 0: first ask for SCHED_FIFO and locked memory (rig.realtime.priority).
+    ``inject_faults``: send the injected fault frames (False: another process does).
     """
     delay_made_by = bus.delay_made_by(rig)
     granted = enter_realtime(rt_priority)
@@ -154,7 +162,8 @@ def run_control(rig: RigConfig, controller: ControllerConfig, bus: BusOptions, *
         node = ControllerNode(rig, controller)
         master = NetworkMaster()
         with open_log(log_path, frame_id=bus.channel) as log:
-            nodes, _faults = with_faults([node, master], rig)  # --fault: rig.bus.faults
+            nodes, faults = with_faults([node, master], rig, elsewhere=PLANT_SIDE_NODES,
+                                        inject=inject_faults)
             runner = RealTimeRunner(
                 can_bus, nodes, rig=rig, clock=clock, log=log,
                 delay_stage=DelayStage(rig) if bus.delay_stage else None,
@@ -170,8 +179,10 @@ def run_control(rig: RigConfig, controller: ControllerConfig, bus: BusOptions, *
                 outcome = runner.run(None if end_after is None else clock.now_ns() + end_after)
             summary = {"side": "control", "controller": node.summary(),
                        "runner": outcome.as_dict(), "late_starts": master.late_starts,
-                       "bringup": brought_up}
+                       "bringup": brought_up,
+                       "faults": faults.summary() if faults is not None else None}
             if log is not None:
+                log.metadata("rpdo1", {"sent": payloads_text(node.sent)})
                 log.close(summary)
     return SideOutcome("control", outcome.stop_reason, outcome.remote_lost, summary,
                        str(log_path) if log_path else None)

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field, replace
 
 from rig.bus.delivery import Delivery
 from rig.bus.frames import Frame, TimedFrame
-from rig.bus.node import Node
+from rig.bus.node import PLANT_SIDE_NODES, Node
 from rig.canopen.protocol import CobId
 from rig.errors import ConfigError, LogFormatError
 from rig.logs.reader import read_frames, read_metadata
@@ -233,7 +233,7 @@ def runner_stopped_ns(path: PathLike, node_name: str) -> int | None:
     from rig.logs.reader import read_metadata
 
     meta = read_metadata(path)
-    side = "drive" if node_name in _PLANT_SIDE_NODES else "control"
+    side = "drive" if node_name in PLANT_SIDE_NODES else "control"
     # a merged log keeps each side's records as "<side>.<name>", its times shifted onto the
     # earliest side's epoch; a side's own or a one-process log has its own "summary"
     for prefix, key in ((f"{side}.", "runner"), ("", "runner"), ("", "realtime")):
@@ -247,9 +247,6 @@ def runner_stopped_ns(path: PathLike, node_name: str) -> int | None:
             base = meta.get("config", {}).get("clock.epoch_monotonic_ns", "0")
             return value + int(epoch or 0) - int(base or 0)
     return None
-
-
-_PLANT_SIDE_NODES = frozenset({"drive", "encoder_lower", "encoder_upper"})
 
 
 def check_node(path: PathLike, node: Node, *, wall_clock: bool) -> CheckReport:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -16,8 +17,10 @@ from cosim.realtime.plant_side import run_drive
 from cosim.virtual.episode import PlantRunConfig
 from rig.bus.config import BusOptions
 from rig.bus.frames import FOREIGN
+from rig.cli.launcher import sides_safety
 from rig.logs.merge import merge_logs
-from rig.logs.reader import read_frames
+from rig.logs.reader import read_frames, read_topic
+from rig.plant_params import PlantParams
 from rig.realtime.clock import realtime_offset_ns
 from rig.realtime.control_side import run_control
 from rig.replay.check import check_controller
@@ -90,3 +93,65 @@ def test_the_merged_log_keeps_each_frame_once_with_its_sender(side_logs: dict[st
     both = _frames(side_logs["drive"]) | _frames(side_logs["control"])
     assert _frames(merged) == both  # and nothing that either side saw is lost
     assert FOREIGN not in {tf.sender for tf in frames}  # every one from its sender's log
+
+
+# --- faults in a run of two sides -----------------------------------------------------------
+SILENCE_AT_S, BABBLE_RATE, BABBLE_FOR_S = 1.0, 50, 0.4
+FAULTS = (f"silence:node=controller,at={SILENCE_AT_S},for=0.1",  # the control side's node
+          "duplicate:node=encoder_lower,id=0x182,at=0.5,for=0.2",  # the drive side's
+          f"babble:id=0x1,data=00ff,rate={BABBLE_RATE},at=0.5,for={BABBLE_FOR_S}")
+
+
+@pytest.fixture(scope="module")
+def fault_sides(tmp_path_factory: pytest.TempPathFactory
+                ) -> tuple[dict[str, Path], dict[str, dict]]:
+    """Both sides with the same fault specs, as the launcher starts them: the control side
+    leaves the injected frames to the drive side."""
+    out = tmp_path_factory.mktemp("fault-sides")
+    rig = replace(RIG, faults=FAULTS)
+    bus = BusOptions(interface="virtual", channel=f"faults-{time.monotonic_ns()}",
+                     delay_stage=True)
+    epoch, offset = time.monotonic_ns(), realtime_offset_ns()
+    logs = {"drive": out / "drive.mcap", "control": out / "control.mcap"}
+    outcomes = {}
+    drive = threading.Thread(target=lambda: outcomes.setdefault("drive", run_drive(
+        PlantRunConfig(rig=rig, duration_s=DURATION_S, params=PlantParams(track_limit=1000.0),
+                       fall_angle_deg=1e6), bus,
+        log_path=logs["drive"], epoch_ns=epoch, clock_offset_ns=offset)))
+    drive.start()
+    time.sleep(0.5)
+    outcomes["control"] = run_control(rig, CONTROLLER, bus, log_path=logs["control"],
+                                      epoch_ns=epoch, clock_offset_ns=offset,
+                                      duration_s=DURATION_S, inject_faults=False)
+    drive.join(30)
+    assert not drive.is_alive()
+    return logs, {side: o.summary for side, o in outcomes.items()}
+
+
+@pytest.mark.realtime
+def test_each_side_applies_its_share_of_the_faults(fault_sides: tuple[dict[str, Path],
+                                                                      dict[str, dict]],
+                                                   tmp_path: Path) -> None:
+    logs, summaries = fault_sides
+    merged = tmp_path / "merged.mcap"
+    merge_logs([logs["drive"], logs["control"]], merged)
+    events = [m for _, m in read_topic(merged, "/events") if m["source"] == "faults"]
+    kinds = Counter(e["kind"] for e in events)
+    assert set(kinds) == {"silence", "duplicate", "babble"}
+    # each frame fault where its node runs, the injected frames once (not from both sides)
+    assert {e["sender"] for e in events if e["kind"] == "silence"} == {"controller"}
+    assert {e["sender"] for e in events if e["kind"] == "duplicate"} == {"encoder_lower"}
+    assert summaries["control"]["faults"]["injected"] == {"silence": kinds["silence"]}
+    babble = [tf for tf in read_frames(merged) if tf.frame.can_id == 0x1]
+    assert {tf.sender for tf in babble} == {"faults"}
+    assert abs(len(babble) - BABBLE_RATE * BABBLE_FOR_S) <= 1
+    # the run's report joins both sides: every injected fault counted as the log has it
+    safety = sides_safety(summaries["drive"], summaries["control"], logs)
+    assert safety["faults"] == {"specs": list(FAULTS), "injected": dict(kinds)}
+    assert safety["forged_commands"] == 0
+    # the controller's silence took the drive's torque off (its SYNC or RPDO watchdog, both
+    # 3 periods: the SYNC's comes first, the RPDO followed it by the command delay)
+    stop = safety["safe_stops"]["drive"][0]  # type: ignore[index]
+    assert stop["cause"] in ("SYNC lost", "RPDO1 lost")
+    first_silence = min(e["t_ns"] for e in events if e["kind"] == "silence")
+    assert stop["t_ns"] - first_silence <= (RIG.rpdo_timeout_periods + 2) * RIG.control_period_ns

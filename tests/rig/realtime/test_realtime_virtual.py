@@ -7,11 +7,14 @@ User-Mode Linux. Nothing here asserts on wall-clock durations.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import statistics
 import threading
 import time
+from dataclasses import replace
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +34,7 @@ from rig.cli.launcher import control_argv, drive_argv, rig_argv, run_realtime_pr
 from rig.cli.main import main, parse_args
 from rig.cli.simulate import rig_config
 from rig.errors import BusError, ConfigError
+from rig.logs.events import EventLog
 from rig.logs.merge import merge_logs
 from rig.logs.reader import frame_latencies_ns, read_frames, read_metadata, read_topic
 from rig.logs.writer import RunLogWriter
@@ -285,7 +289,10 @@ def test_side_command_lines_rebuild_the_configuration() -> None:
                                                     max_force_n=80.0, description="mine"),
                         rig=RigConfig(seed=3, encoder_noise_counts=0.5, control_period_ns=4 * MS,
                                       bitrate=250_000).with_delay(0.012, 0.003),
-                        params=PlantParams(m1=0.4), duration_s=2.5, theta1_deg=2.0)
+                        params=PlantParams(m1=0.4), duration_s=2.5, theta1_deg=2.0,
+                        fall_angle_deg=1e6)
+    cfg = replace(cfg, rig=replace(cfg.rig, faults=("silence:node=controller,at=1",
+                                                    "babble:id=0x1,rate=5")))
     bus = BusOptions(interface="socketcan", channel="vcan7", delay_stage=True)
     drive = parse_args(drive_argv(cfg, bus, log=Path("d.mcap"), clock=(42, -7),
                                   ready_file=Path("r"), startup_timeout_s=9.0))
@@ -297,6 +304,9 @@ def test_side_command_lines_rebuild_the_configuration() -> None:
         assert (args.interface, args.channel, args.delay_stage) == ("socketcan", "vcan7", True)
     assert dict(drive.param) == {"m1": 0.4}
     assert (drive.duration, drive.theta1, drive.theta2) == (2.5, 2.0, 3.0)
+    assert drive.fall_angle == 1e6
+    # both sides get every fault spec (the merge needs one rig), the injected frames come once
+    assert (drive.no_fault_injection, control.no_fault_injection) == (False, True)
     assert control.gains == cfg.controller.gains and control.max_force == 80.0
     assert control.description == "mine"
     with pytest.raises(ConfigError, match="cannot pass"):
@@ -310,6 +320,7 @@ def _side_log(path: Path, side: str, epoch_ns: int, frames: list[tuple[int, int,
         for can_id, tx, rx in frames:
             log.frame(Frame(can_id, b"\x00"), tx, rx, side)
         log.signals(f"/{side}/x", frames[0][2], {"v": 1.0})
+        EventLog(log).event(frames[0][2], side, "rejected", {"reason": "test", "can_id": 7})
         log.close({"side": side})
 
 
@@ -327,6 +338,11 @@ def test_merge_puts_every_frame_once_on_one_clock(tmp_path: Path) -> None:
     assert meta["config"]["side"] == "merged" and meta["config"]["sides"] == "drive,control"
     assert meta["drive.summary"]["side"] == "drive" and meta["summary"]["verdict"] == "ok"
     assert [t for t, _ in read_topic(tmp_path / "m.mcap", "/drive/x")] == [1020]
+    # every side's events, on the merged clock, each with its /log line
+    assert [(t, e["source"], e["kind"], e["can_id"]) for t, e in
+            read_topic(tmp_path / "m.mcap", "/events")] == [(30, "control", "rejected", 7),
+                                                             (1020, "drive", "rejected", 7)]
+    assert [t for t, _ in read_topic(tmp_path / "m.mcap", "/log")] == [30, 1020]
 
 
 def test_a_side_log_is_not_re_simulated(tmp_path: Path, capsys: pytest.CaptureFixture[str]
@@ -400,3 +416,31 @@ def test_an_overrun_is_an_event_in_the_log(tmp_path: Path) -> None:
     assert all(e["source"] == "runner" and e["late_ms"] >= 5.0 for e in events)
     lines = [m["message"] for _, m in read_topic(log_path, "/log")]
     assert any("overrun" in line and "ms late" in line for line in lines)
+
+
+@pytest.mark.realtime
+def test_faults_reach_the_one_process_real_time_run(tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    """``simulate --realtime --one-process --fault``: the faults apply, each is an event and a
+    count in the summary, and the spoofed commands the drive applied are reported."""
+    log = tmp_path / "faults.mcap"
+    bus = _virtual(delay_stage=False)
+    assert main(["simulate", "--realtime", "--one-process", "--interface", bus.interface,
+                 "--channel", bus.channel, "--duration", "1.5", "--fall-angle", "1e6",
+                 "--param", "track_limit=1000", "--json", "--out", str(log),
+                 "--fault", "spoof:id=0x201,rate=20,at=0.5,for=0.5",
+                 "--fault", "duplicate:id=0x181,at=0.5,for=0.05"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    events = [m for _, m in read_topic(log, "/events") if m["source"] == "faults"]
+    kinds = {k: sum(1 for e in events if e["kind"] == k) for k in ("spoof", "duplicate")}
+    assert summary["safety"]["faults"]["injected"] == kinds
+    assert kinds["spoof"] == 10  # 20/s for 0.5 s, on the injector's own timer
+    # one TPDO1 per SYNC for 50 ms (the SYNC's rx time may sit at either edge): each twice
+    assert 9 <= kinds["duplicate"] <= 11
+    tpdo1 = [tf.frame.data for tf in read_frames(log) if tf.frame.can_id == 0x181]
+    twice = {a for a, b in pairwise(tpdo1) if a == b}
+    assert {bytes.fromhex(e["data"]) for e in events if e["kind"] == "duplicate"} <= twice
+    spoofed = [tf for tf in read_frames(log) if tf.sender == "faults"]
+    assert len(spoofed) == 10 and {tf.frame.can_id for tf in spoofed} == {0x201}
+    # the drive was Operational all along: it applied every one, and they are reported
+    assert summary["safety"]["forged_commands"] == 10
