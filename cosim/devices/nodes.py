@@ -26,7 +26,7 @@ from rig.canopen.protocol import (
     NmtCommand,
     NmtState,
     NodeId,
-    decode_heartbeat,
+    decode_heartbeat_state,
     decode_nmt,
     encode_emcy,
     encode_heartbeat,
@@ -210,7 +210,7 @@ class SimulatedDrive(_CanOpenDevice):
                 self.applied[frame.data] += 1
                 self._rpdo_watch.seen(now_ns)
         elif cid == _CONTROLLER_HB:
-            decode_heartbeat(frame.data)
+            decode_heartbeat_state(frame.data)  # a corrupted one is refused, not "alive"
             if self._hb_watch.seen(now_ns):
                 self.port.event(self.name, "recovered", {"lost": "controller heartbeat"})
         else:

@@ -4,7 +4,8 @@ Like libcosim's manipulators it sits where a node's frames enter the bus, so it 
 virtual and in real time: :func:`with_faults` wraps each node so that what it sends passes the
 layer (drop, delay, corrupt, duplicate, malformed, silence), and adds one node, ``faults``,
 that injects frames of its own (spoof, babble, fuzz) and sends the delayed ones. Every
-injected fault is an event (``/events``, source ``faults``) and a count in
+injected fault is an event (``/events``, source ``faults``; at the time of what its node was
+handling, with ``clock_ns``, the run clock when the layer acted) and a count in
 :meth:`FaultLayer.summary`. Random choices come from one generator per spec seeded from the
 run's seed, so a virtual-time run is reproducible.
 
@@ -28,7 +29,10 @@ fuzz       random frames (rig IDs and others, any DLC,        RATE, at, for
 =========  =================================================  ==============================
 
 ``p`` defaults to 1, ``at`` to 0 and ``for`` to the rest of the run; ``id`` and ``node`` limit
-the frame faults to frames with one of those IDs / from that node (default: all).
+the frame faults to frames with one of those IDs / from that node (default: all). Times count
+from the network's start, the first NMT START as the bus delivered it (the same instant for
+every process on a SocketCAN bus; a few microseconds into a virtual-time run); before it no
+fault applies, so the start itself and what comes before it (bring-up) are left alone.
 
 A run split over processes (``dip-rig drive`` and ``dip-rig control``) gives every process
 the same specs, and each applies its share (:func:`with_faults`): a frame fault in the process
@@ -44,7 +48,7 @@ from typing import Any, Final, Literal, get_args
 
 from rig.bus.frames import Frame
 from rig.bus.node import Node, NodePort
-from rig.canopen.protocol import CobId
+from rig.canopen.protocol import CobId, NmtCommand
 from rig.errors import ConfigError
 from rig.rig_config import NS, RigConfig, seconds_to_ns
 
@@ -218,50 +222,58 @@ class FaultLayer:
         self._frame_specs = [(s, r) for s, r in zip(self.specs, self._rngs, strict=True)
                              if s.kind in _FRAME_KINDS]
         self.counts: dict[str, int] = {}
+        self.origin_ns: int | None = None  # the network's start: fault time 0 (run ns)
         self.injector = _Injector(self)
 
     def summary(self) -> dict[str, object]:
         return {"specs": [s.text for s in self.specs], "injected": dict(self.counts)}
 
-    def _count(self, spec: FaultSpec, frame: Frame, sender: str, **more: object) -> None:
+    def _count(self, spec: FaultSpec, frame: Frame, sender: str, now_ns: int,
+               **more: object) -> None:
+        # the event has the time of the event being handled; ``clock_ns`` is the run clock
+        # when the layer acted (later in real time, when the loop woke late)
         self.counts[spec.kind] = self.counts.get(spec.kind, 0) + 1
         self.injector.port.event(INJECTOR_NAME, spec.kind, {
             "spec": spec.text, "can_id": frame.can_id, "sender": sender,
-            "data": frame.data.hex(), **more})
+            "data": frame.data.hex(), "clock_ns": now_ns, **more})
 
     def outgoing(self, frame: Frame, sender: str, port: NodePort) -> None:
         """A node sends ``frame`` through ``port``: apply the frame faults, then send."""
         now = port.now_ns()
+        if self.origin_ns is None:  # the network has not started: no fault yet
+            port.send(frame)
+            return
+        t = now - self.origin_ns
         copies = 1
         delay = 0
         for spec, rng in self._frame_specs:
-            if not spec.active(now) or not spec.matches(frame, sender):
+            if not spec.active(t) or not spec.matches(frame, sender):
                 continue
             if spec.kind == "silence":
-                self._count(spec, frame, sender)
+                self._count(spec, frame, sender, now)
                 return
             if spec.p < 1.0 and rng.random() >= spec.p:
                 continue
             if spec.kind == "drop":
-                self._count(spec, frame, sender)
+                self._count(spec, frame, sender, now)
                 return
             if spec.kind == "corrupt" and frame.data:
                 data = bytearray(frame.data)
                 for _ in range(spec.bits):
                     bit = rng.randrange(len(data) * 8)
                     data[bit // 8] ^= 1 << (bit % 8)
-                self._count(spec, frame, sender, corrupted=bytes(data).hex())
+                self._count(spec, frame, sender, now, corrupted=bytes(data).hex())
                 frame = frame._replace(data=bytes(data))
             elif spec.kind == "malformed":
                 n = rng.choice([k for k in range(9) if k != len(frame.data)])
                 cut = (frame.data + bytes(rng.randrange(256) for _ in range(8)))[:n]
-                self._count(spec, frame, sender, dlc=n)
+                self._count(spec, frame, sender, now, dlc=n)
                 frame = frame._replace(data=cut)
             elif spec.kind == "duplicate":
-                self._count(spec, frame, sender)
+                self._count(spec, frame, sender, now)
                 copies += 1
             elif spec.kind == "delay":
-                self._count(spec, frame, sender, delay_ns=spec.delay_ns)
+                self._count(spec, frame, sender, now, delay_ns=spec.delay_ns)
                 delay += spec.delay_ns
         for _ in range(copies):
             if delay:
@@ -326,9 +338,11 @@ _FUZZ_OTHER_SHARE: Final = 0.3  # of fuzz frames on IDs the rig does not use
 
 
 class _Injector(Node):
-    """Sends the injected frames (spoof, babble, fuzz) and the delayed ones."""
+    """Sends the injected frames (spoof, babble, fuzz) and the delayed ones; listens for the
+    network's start (it refuses nothing: a bad frame there is for the other nodes to count)."""
 
     name = INJECTOR_NAME
+    accepts = remote_ok = frozenset({int(CobId.NMT)})
 
     def __init__(self, layer: FaultLayer) -> None:
         super().__init__()
@@ -343,12 +357,17 @@ class _Injector(Node):
         self._held[tag] = (frame, port)
         self.port.arm_timer(at_ns, tag)
 
-    def start(self, now_ns: int) -> None:
-        if not self._layer.inject:
+    def on_frame(self, frame: Frame, now_ns: int) -> None:
+        layer = self._layer
+        data = frame.data
+        if (layer.origin_ns is not None or frame.is_remote or len(data) != 2
+                or data[0] != NmtCommand.START):
             return
-        for i, spec in enumerate(self._layer.specs):
-            if spec.kind in _INJECTED_KINDS:
-                self.port.arm_timer(max(now_ns, spec.at_ns), f"inject:{i}")
+        layer.origin_ns = now_ns
+        if layer.inject:
+            for i, spec in enumerate(layer.specs):
+                if spec.kind in _INJECTED_KINDS:
+                    self.port.arm_timer(now_ns + spec.at_ns, f"inject:{i}")
 
     def on_timer(self, tag: str, now_ns: int) -> None:
         what, _, key = tag.partition(":")
@@ -358,10 +377,11 @@ class _Injector(Node):
             return
         i = int(key)
         spec, rng = self._layer.specs[i], self._layer._rngs[i]
-        if not spec.active(now_ns):
+        if not spec.active(now_ns - (self._layer.origin_ns or 0)):
             return
         frame = self._make(i, spec, rng)
-        self._layer._count(spec, frame, self.name, extended=frame.is_extended,
+        self._layer._count(spec, frame, self.name, self.port.now_ns(),
+                           extended=frame.is_extended,
                            remote=frame.is_remote)
         self.port.send(frame)
         period = NS / spec.rate_hz

@@ -126,5 +126,5 @@ class Node:
         """Called once at the end of the run."""
 
     def summary(self) -> dict[str, object]:
-        """Counters worth reporting after the run."""
-        return {}
+        """Counters worth reporting after the run (by default the frames refused)."""
+        return {"rejected": dict(self.rejected)}

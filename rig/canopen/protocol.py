@@ -301,6 +301,18 @@ def decode_heartbeat(data: bytes) -> int:
         raise _length_error("HEARTBEAT", _HEARTBEAT.size, data) from exc
 
 
+def decode_heartbeat_state(data: bytes) -> NmtState:
+    """The NMT state a heartbeat reports, for a consumer: a byte that names none of CiA 301's
+    states (a corrupted heartbeat) is a ProtocolError (reason "no such NMT state")."""
+    state = decode_heartbeat(data)
+    try:
+        return NmtState(state)
+    except ValueError as exc:
+        error = ProtocolError(f"HEARTBEAT: state 0x{state:02X} is no NMT state")
+        error.reason = "no such NMT state"
+        raise error from exc
+
+
 # ---- scaling --------------------------------------------------------------------------------
 
 _I16_MIN: Final = -(2**15)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from pathlib import Path
 from typing import Any
@@ -69,6 +70,9 @@ def add_controller_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--zeta", type=float, help="pole placement: damping factor of the dominant pair")
     g.add_argument("--wn", type=float, help="pole placement: natural frequency, rad/s")
     g.add_argument("--max-force", type=float, default=100.0, help="output saturation, N")
+    g.add_argument("--reenable", action="store_true",
+                   help="after a safe stop, enable the drive again (fault reset included) once "
+                        "the feedback is back (default: stay stopped)")
 
 
 def add_rig_arguments(p: argparse.ArgumentParser) -> None:
@@ -102,7 +106,7 @@ def controller_config(args: argparse.Namespace, params: Any) -> Any:
         gains = place_gains(model, args.zeta, args.wn)
     else:
         gains = lqr_gains(model)
-    return gains.controller(args.max_force)
+    return dataclasses.replace(gains.controller(args.max_force), reenable=args.reenable)
 
 
 def rig_config(args: argparse.Namespace) -> Any:

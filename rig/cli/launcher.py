@@ -123,7 +123,8 @@ def control_argv(cfg: EpisodeConfig, bus: BusOptions, *, log: Path, clock: tuple
     c = cfg.controller
     return ["control", *rig_argv(cfg.rig), *bus_argv(bus),
             "--gains", ",".join(repr(g) for g in c.gains), "--max-force", repr(c.max_force_n),
-            "--description", c.description, "--out", str(log), *_clock_argv(clock),
+            "--description", c.description, *(["--reenable"] if c.reenable else []),
+            "--out", str(log), *_clock_argv(clock),
             "--wait", repr(startup_timeout_s), "--force", "--rt-priority", str(rt_priority),
             # the drive side sends the injected fault frames: once, not from both
             *(["--no-fault-injection"] if cfg.rig.faults else [])]
@@ -270,7 +271,7 @@ def sides_safety(drive: dict[str, Any], control: dict[str, Any], logs: dict[str,
         except (LogFormatError, OSError):
             text = None
         payloads[key] = payloads_from_text(text) if text is not None else None
-    summaries = {**drive.get("nodes", {}), "controller": control.get("controller", {})}
+    summaries = {**drive.get("nodes", {}), **control.get("nodes", {})}
     applied, sent = payloads["applied"], payloads["sent"]
     report = safety_report(summaries, applied or Counter(), sent or Counter(),
                            combined_summary(drive.get("faults"), control.get("faults")))

@@ -170,7 +170,8 @@ def _control(args: argparse.Namespace) -> int:
         if args.lqr or args.zeta is not None or args.wn is not None:
             raise ConfigError("choose either --gains or a design (--lqr, --zeta/--wn)")
         controller = ControllerConfig(gains=args.gains, max_force_n=args.max_force,
-                                      description=args.description or "explicit gains")
+                                      description=args.description or "explicit gains",
+                                      reenable=args.reenable)
     else:
         controller = controller_config(args, plant_params(args))
     bringup = None

@@ -46,7 +46,7 @@ from rig.canopen.protocol import (
     NmtCommand,
     NmtState,
     NodeId,
-    decode_heartbeat,
+    decode_heartbeat_state,
     encode_nmt,
 )
 from rig.control.controller import ControllerNode
@@ -122,7 +122,7 @@ class NetworkMaster(Node):
 
     def on_frame(self, frame: Frame, now_ns: int) -> None:
         node_id = frame.can_id - HEARTBEAT_BASE
-        state = decode_heartbeat(frame.data)
+        state = decode_heartbeat_state(frame.data)
         if state == NmtState.BOOT_UP:
             self.late_starts += 1
             self.port.send(Frame(int(CobId.NMT), encode_nmt(NmtCommand.START, node_id)))
@@ -180,6 +180,7 @@ def run_control(rig: RigConfig, controller: ControllerConfig, bus: BusOptions, *
             summary = {"side": "control", "controller": node.summary(),
                        "runner": outcome.as_dict(), "late_starts": master.late_starts,
                        "bringup": brought_up,
+                       "nodes": {n.name: n.summary() for n in (node, master)},
                        "faults": faults.summary() if faults is not None else None}
             if log is not None:
                 log.metadata("rpdo1", {"sent": payloads_text(node.sent)})

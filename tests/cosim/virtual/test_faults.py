@@ -25,7 +25,7 @@ from rig.rig_config import NS, RigConfig
 
 RIG = RigConfig()
 PERIOD = RIG.control_period_ns
-AT_NS = 2 * NS  # when each fault starts
+AT_NS = 2 * NS  # when each fault starts, from the network's start (fault_at)
 RPDO1 = int(CobId.DRIVE_RPDO1)
 # The pendulum may fall once the drive is stopped: keep the run going to see what follows.
 OPEN_PARAMS = PlantParams(track_limit=1000.0)
@@ -44,6 +44,13 @@ def run(plant: Plant, tmp_path: Path, *faults: str, seed: int = 1, duration: flo
                         duration_s=duration, fall_angle_deg=1e6)
     log = tmp_path / f"faults-{seed}.mcap"
     return run_episode(cfg, plant=plant, log_path=log, measure_delay=False), log
+
+
+def fault_at(log: Path) -> int:
+    """Run time (ns) at which the faults start: AT_NS after the first NMT START on the bus."""
+    start = next(tf.rx_ns for tf in read_frames(log)
+                 if tf.frame.can_id == int(CobId.NMT) and tf.frame.data[:1] == b"\x01")
+    return start + AT_NS
 
 
 def events(log: Path, source: str | None = None, kind: str | None = None) -> list[dict]:
@@ -109,10 +116,11 @@ def test_fuzz_ends_no_run_and_every_bad_frame_is_counted(rig_plant: Plant, tmp_p
 
 
 def test_controller_death_takes_the_torque_off(rig_plant: Plant, tmp_path: Path) -> None:
-    result, _ = run(rig_plant, tmp_path, f"silence:node=controller,at={AT_NS / NS}")
+    result, log = run(rig_plant, tmp_path, f"silence:node=controller,at={AT_NS / NS}")
+    at = fault_at(log)
     stops = result.safety["safe_stops"]["drive"]  # type: ignore[index]
     consumer = min(RIG.rpdo_timeout_periods * PERIOD, RIG.heartbeat_timeout_ns)
-    assert stops[0]["t_ns"] - AT_NS <= consumer + 2 * PERIOD
+    assert stops[0]["t_ns"] - at <= consumer + 2 * PERIOD
     assert result.drive["drive_state"] == "SWITCH_ON_DISABLED"
 
 
@@ -134,41 +142,50 @@ def test_heartbeat_lost_twice_is_detected_twice(rig_plant: Plant, tmp_path: Path
 def test_rpdo_or_sync_stop_with_heartbeat_alive(rig_plant: Plant, tmp_path: Path, cob: CobId,
                                                 limit: int) -> None:
     result, log = run(rig_plant, tmp_path, f"drop:id={int(cob)},at={AT_NS / NS}")
+    at = fault_at(log)
     assert result.drive["heartbeat_losses"] == 0
     what = "RPDO1 lost" if cob == CobId.DRIVE_RPDO1 else "SYNC lost"
     seen = [e for e in events(log, "drive") if e.get("cause") == what]
-    assert seen and seen[0]["t_ns"] - AT_NS <= (limit + 1) * PERIOD  # the drive noticed
+    assert seen and seen[0]["t_ns"] - at <= (limit + 1) * PERIOD  # the drive noticed
     # and the torque is off by then: the drive's own quick stop, or the controller's first
     # (without SYNC the feedback stops too)
     off = [e["t_ns"] for e in events(log, "drive", "safe stop")]
     if cob == CobId.SYNC:
-        off.append(quick_stop_at_drive(log, AT_NS))
-    assert min(off) - AT_NS <= (limit + 1) * PERIOD
+        off.append(quick_stop_at_drive(log, at))
+    assert min(off) - at <= (limit + 1) * PERIOD
 
 
 def test_encoder_silence_quick_stops_within_three_periods(rig_plant: Plant, tmp_path: Path
                                                           ) -> None:
     result, log = run(rig_plant, tmp_path, f"silence:node=encoder_lower,at={AT_NS / NS}")
-    assert quick_stop_at_drive(log, AT_NS) - AT_NS <= 3 * PERIOD
+    missing = events(log, "faults", "silence")[0]["t_ns"]  # its first TPDO that never came
+    assert missing >= fault_at(log)
+    assert quick_stop_at_drive(log, missing) - missing <= 3 * PERIOD
     assert result.safety["safe_stops"]["controller"][0]["cause"] == "feedback missing"
 
 
 def test_nmt_stop_takes_the_torque_off_and_rpdos_change_nothing(rig_plant: Plant,
                                                                  tmp_path: Path) -> None:
     result, log = run(rig_plant, tmp_path, f"babble:id=0,data=0201,rate=1,at={AT_NS / NS},for=0.5")
+    at = fault_at(log)
     stop = result.safety["safe_stops"]["drive"][0]  # type: ignore[index]
-    assert stop["cause"] == "NMT STOPPED" and stop["t_ns"] - AT_NS <= PERIOD
+    assert stop["cause"] == "NMT STOPPED" and stop["t_ns"] - at <= PERIOD
     # the controller's RPDOs that reach the stopped drive are refused, not applied
     assert result.drive["rejected"]["PDO outside Operational"] > 0  # type: ignore[index]
-    assert quick_stop_at_drive(log, AT_NS) - AT_NS <= (RIG.feedback_timeout_periods + 1) * PERIOD
+    # the feedback goes missing from the first SYNC the stopped drive does not answer
+    missing = next(tf.rx_ns for tf in read_frames(log)
+                   if tf.frame.can_id == int(CobId.SYNC) and tf.rx_ns > stop["t_ns"])
+    assert quick_stop_at_drive(log, missing) - missing <= (RIG.feedback_timeout_periods + 1
+                                                           ) * PERIOD
 
 
 def test_an_emcy_quick_stops_the_drive(rig_plant: Plant, tmp_path: Path) -> None:
     emcy = int(CobId.ENC_LOWER_EMCY)
     result, log = run(rig_plant, tmp_path,
                       f"babble:id={emcy},data=0073010000000000,rate=1,at={AT_NS / NS},for=0.5")
+    at = fault_at(log)
     assert result.safety["emcy_received"] == {"controller": {"0x082:0x7300": 1}}
-    assert quick_stop_at_drive(log, AT_NS) - AT_NS <= PERIOD
+    assert quick_stop_at_drive(log, at) - at <= PERIOD
     assert result.drive["drive_state"] == "SWITCH_ON_DISABLED"  # and it stays there
 
 

@@ -531,3 +531,14 @@ def test_bad_rig_configuration_raises_config_error(kwargs: dict[str, Any]) -> No
 
     with pytest.raises(ConfigError):
         RigConfig(**kwargs)
+
+
+def test_a_heartbeat_consumer_refuses_a_state_cia_301_does_not_define() -> None:
+    cia301 = {0x00: "boot-up", 0x04: "stopped", 0x05: "operational", 0x7F: "pre-operational"}
+    for byte in range(256):
+        if byte in cia301:
+            assert p.decode_heartbeat_state(bytes([byte])) == byte
+        else:
+            with pytest.raises(ProtocolError, match="HEARTBEAT") as info:
+                p.decode_heartbeat_state(bytes([byte]))
+            assert info.value.reason == "no such NMT state"

@@ -286,7 +286,8 @@ def test_buses_that_cannot_open_say_why() -> None:
 # --- the launcher's command lines and the merge -------------------------------------------
 def test_side_command_lines_rebuild_the_configuration() -> None:
     cfg = EpisodeConfig(controller=ControllerConfig(gains=(1.5, -2.0, 3.25, 4.0, -5.0, 6.125),
-                                                    max_force_n=80.0, description="mine"),
+                                                    max_force_n=80.0, description="mine",
+                                                    reenable=True),
                         rig=RigConfig(seed=3, encoder_noise_counts=0.5, control_period_ns=4 * MS,
                                       bitrate=250_000).with_delay(0.012, 0.003),
                         params=PlantParams(m1=0.4), duration_s=2.5, theta1_deg=2.0,
@@ -308,7 +309,7 @@ def test_side_command_lines_rebuild_the_configuration() -> None:
     # both sides get every fault spec (the merge needs one rig), the injected frames come once
     assert (drive.no_fault_injection, control.no_fault_injection) == (False, True)
     assert control.gains == cfg.controller.gains and control.max_force == 80.0
-    assert control.description == "mine"
+    assert control.description == "mine" and control.reenable
     with pytest.raises(ConfigError, match="cannot pass"):
         rig_argv(RigConfig(apply_at_sync=True))
 
