@@ -174,10 +174,18 @@ def _faults_are_logged(run: FaultRun, kinds: set[str]) -> Counter[str]:
 
 
 def _stalls(run: FaultRun) -> str:
-    """The loop's late wake-ups the log holds (the guest stalled), for a failure message."""
-    late = [f"{e['t_ns'] / 1e9:.3f} s: {e['late_ms']:.1f} ms" for e in run.events(kind="overrun")
-            if e["late_ms"] >= 5.0]
-    return "late SYNC timers: " + (", ".join(late) or "none")
+    """The stalls of the guest the log holds (late wake-ups of the loop), for a message."""
+    woke: dict[int, tuple[int, float]] = {}  # one stall makes several SYNCs late: by wake-up
+    for e in run.events(kind="overrun"):
+        wake = round(e["t_ns"] / 1e6 + e["late_ms"])
+        if e["late_ms"] >= 5.0 and e["late_ms"] > woke.get(wake, (0, 0.0))[1]:
+            woke[wake] = (e["t_ns"], e["late_ms"])
+    return "stalls of the loop: " + (", ".join(
+        f"{late:.0f} ms at {t / 1e9:.3f} s" for t, late in sorted(woke.values())) or "none")
+
+
+_TIMEOUTS = ("feedback missing", "SYNC lost", "RPDO1 lost")
+_AFTER_A_STOP = ("EMCY 0x8100 from 0x081", "EMCY 0x8250 from 0x081", "drive left Operation")
 
 
 def _stalled_during(run: FaultRun, stop: dict[str, Any]) -> bool:
@@ -199,11 +207,21 @@ def _torque_off_at(run: FaultRun, after_ns: int) -> int:
     """Plant time (run ns) from which the force stays 0, after it was on at ``after_ns``."""
     states = [(t, m["force_n"]) for t, m in read_topic(run.log, "/plant/state")
               if t >= after_ns]
-    assert states and states[0][1] != 0.0, f"the torque was off at the fault; {_stalls(run)}"
+    assert states and states[0][1] != 0.0, (f"the torque was off when the fault began (a "
+                                            f"stall had stopped the rig?); {_stalls(run)}")
     on = [t for t, force in states if force != 0.0]
     later = [t for t, _ in states if t > on[-1]]
     assert later, "the torque never went off"
     return later[0]
+
+
+def _silenced(run: FaultRun, node: str) -> tuple[int, list[TimedFrame]]:
+    """When ``node`` went silent (run ns) and the log's frames: it sent none after that."""
+    _faults_are_logged(run, {"silence"})
+    start = run.began("silence")
+    frames = run.frames
+    assert not any(tf.sender == node and tf.tx_ns >= start for tf in frames)
+    return start, frames
 
 
 # --- controller silence: the drive's consumers take the torque off --------------------------
@@ -215,15 +233,13 @@ def controller_silent(channel: str, tmp_path_factory: pytest.TempPathFactory) ->
 
 def test_controller_silence_takes_the_torque_off(controller_silent: FaultRun) -> None:
     run = controller_silent
-    _faults_are_logged(run, {"silence"})
-    start = run.began("silence")
-    frames = run.frames
-    assert not any(tf.sender == "controller" and tf.tx_ns >= start for tf in frames)
+    start, frames = _silenced(run, "controller")
     limit = CONSUMER_NS + 2 * PERIOD_NS
+    off = _torque_off_at(run, start)  # the plant's force, at the drive's decision
     stop = _first_stop(run, "drive", start)
     assert stop["cause"] in ("SYNC lost", "RPDO1 lost"), stop
     assert stop["t_ns"] - start <= limit, stop  # the drive's decision
-    assert _torque_off_at(run, start) - start <= limit  # the plant's force, at that time
+    assert off - start <= limit
     # and its EMCY on the wire
     code = {"SYNC lost": 0x8100, "RPDO1 lost": 0x8250}[stop["cause"]]
     rx, cob, got = _emcys(frames, start)[0]
@@ -241,23 +257,21 @@ def encoder_silent(channel: str, tmp_path_factory: pytest.TempPathFactory) -> Fa
 def test_encoder_silence_quick_stops_the_drive_within_three_periods(encoder_silent: FaultRun
                                                                     ) -> None:
     run = encoder_silent
-    _faults_are_logged(run, {"silence"})
-    start = run.began("silence")
-    frames = run.frames
-    assert not any(tf.sender == "encoder_lower" and tf.tx_ns >= start for tf in frames)
+    start, frames = _silenced(run, "encoder_lower")
+    off = _torque_off_at(run, start)
     stop = _first_stop(run, "controller", start)
     assert stop["cause"] == "feedback missing", stop
     assert stop["t_ns"] - start <= 3 * PERIOD_NS, stop
     rx = _quick_stop_rx(frames, start)
     assert rx - start <= 3 * PERIOD_NS + WIRE_MARGIN_NS, (rx - start) / 1e6
-    assert _torque_off_at(run, start) - start <= 3 * PERIOD_NS + WIRE_MARGIN_NS
+    assert off - start <= 3 * PERIOD_NS + WIRE_MARGIN_NS  # the quick stop's rx at the drive
 
 
 # --- malformed RPDOs: refused, answered by EMCY 0x8210 / 0x8220 ------------------------------
 @pytest.fixture(scope="module")
 def malformed(channel: str, tmp_path_factory: pytest.TempPathFactory) -> FaultRun:
     return _simulate(channel, tmp_path_factory.mktemp("malformed"),
-                     f"malformed:id=0x201,at={AT_S},for=0.03")
+                     f"malformed:id=0x201,at={AT_S},for=0.1")
 
 
 def test_a_malformed_rpdo_is_refused_and_answered_by_emcy(malformed: FaultRun) -> None:
@@ -266,7 +280,7 @@ def test_a_malformed_rpdo_is_refused_and_answered_by_emcy(malformed: FaultRun) -
     frames = run.frames
     bad = [tf for tf in frames if tf.sender == "controller" and tf.frame.can_id == 0x201
            and len(tf.frame.data) != 4]
-    assert len(bad) == counted["malformed"] >= 5  # one per period for 30 ms
+    assert len(bad) == counted["malformed"] >= 10  # one per period for 0.1 s
     refused = {(e["t_ns"], e["data"]) for e in run.events("drive", "rejected")
                if e["can_id"] == 0x201}
     assert refused == {(tf.rx_ns, tf.frame.data.hex()) for tf in bad}
@@ -327,9 +341,16 @@ def test_faults_that_cannot_stop_the_rig_leave_it_holding(harmless: FaultRun) ->
     counted = _faults_are_logged(run, {"drop", "delay", "corrupt", "duplicate", "babble"})
     s = run.summary
     # no fault stopped it: a safe stop here is the supervision's answer to a stall of the
-    # guest, which the log shows as a late wake-up of the loop while the feedback was late
-    stops = [stop for stops in s["safety"]["safe_stops"].values() for stop in stops]
-    assert all(_stalled_during(run, stop) for stop in stops), (stops, _stalls(run))
+    # guest (the log shows the loop waking late while the message was missing), or the
+    # controller's answer to such a stop of the drive (its EMCY, its state)
+    stops = sorted((stop for stops in s["safety"]["safe_stops"].values() for stop in stops),
+                   key=lambda stop: stop["t_ns"])
+    stalled = [stop["t_ns"] for stop in stops if stop["cause"] in _TIMEOUTS
+               and _stalled_during(run, stop)]
+    for stop in stops:
+        follows = stop["cause"].startswith(_AFTER_A_STOP) and any(t <= stop["t_ns"]
+                                                                  for t in stalled)
+        assert stop["t_ns"] in stalled or follows, (stop, stops, _stalls(run))
     if not stops:  # and then the pendulum held
         assert max(s["max_theta1_deg"], s["max_theta2_deg"]) < 30.0, s
     frames = run.frames
