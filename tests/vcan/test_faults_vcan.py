@@ -90,9 +90,9 @@ class FaultRun:
         return min(e["t_ns"] for e in self.events("faults", kind))
 
     def began(self, kind: str) -> int:
-        """Run-clock time (ns) the layer applied the first fault of ``kind``: its event's time
-        is that of the handler it came from, which a late wake-up ran later."""
-        return min(self.events("faults", kind), key=lambda e: e["t_ns"])["clock_ns"]
+        """Run-clock time (ns) the layer first applied a fault of ``kind`` (an event's own
+        time is that of the handler it came from, which a late wake-up ran later)."""
+        return min(e["clock_ns"] for e in self.events("faults", kind))
 
 
 def _needs_vcan() -> None:
@@ -169,7 +169,10 @@ def _faults_are_logged(run: FaultRun, kinds: set[str]) -> Counter[str]:
         assert Counter(e["reason"] for e in rejected if e["source"] == node) == reasons
     # the frames the injector sent are the log's frames from it, one per event
     injected = sum(counted[k] for k in ("spoof", "babble", "fuzz"))
-    assert sum(1 for tf in run.frames if tf.sender == "faults") == injected
+    logged = sum(1 for tf in run.frames if tf.sender == "faults")
+    runner = run.summary["realtime"].get("both") or run.summary["realtime"].get("drive") or {}
+    assert logged == injected, (logged, injected, {k: runner.get(k) for k in (
+        "unconfirmed", "foreign")}, _stalls(run))  # unconfirmed: echoes the kernel dropped
     return counted
 
 
