@@ -297,10 +297,13 @@ def test_a_malformed_rpdo_is_refused_and_answered_by_emcy(malformed: FaultRun) -
         answer = [rx for rx, c in emcys if c == code and rx >= tf.rx_ns]
         assert answer and answer[0] - tf.rx_ns <= WIRE_MARGIN_NS, (tf, emcys)
     assert any(len(tf.frame.data) < 4 for tf in bad)  # the seed gives both kinds
-    # and the controller quick-stops the drive on the first EMCY it receives
-    stop = _first_stop(run, "controller", run.first("malformed"))
-    assert stop["cause"].startswith("EMCY"), stop
-    assert _quick_stop_rx(frames, emcys[0][0]) - emcys[0][0] <= PERIOD_NS + WIRE_MARGIN_NS
+    # and the controller quick-stops the drive on such an EMCY (the first it gets while the
+    # drive is enabled: a stall may have stopped it first)
+    stops = [stop for stop in run.summary["safety"]["safe_stops"].get("controller", [])
+             if stop["cause"].startswith(("EMCY 0x8210", "EMCY 0x8220"))]
+    assert stops, (run.summary["safety"]["safe_stops"], _stalls(run))
+    at = stops[0]["t_ns"]  # the EMCY's rx
+    assert _quick_stop_rx(frames, at) - at <= PERIOD_NS + WIRE_MARGIN_NS
 
 
 # --- spoofed and fuzzed frames: every applied command the controller's or reported forged ----
