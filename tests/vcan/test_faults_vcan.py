@@ -54,9 +54,10 @@ AT_NS = round(AT_S * 1e9)
 DURATION_S = 2.5
 #: The drive's consumer time for a silent controller: its RPDO and SYNC watchdogs.
 CONSUMER_NS = min(RIG.rpdo_timeout_periods, RIG.sync_timeout_periods) * PERIOD_NS
-#: How much later than its decision a node's answer may reach the wire. A wake-up of the
-#: guest's real-time loop is late by up to 10-15 ms when the host is loaded (seen in these
-#: runs: see the README's faults table for the measured values); 20 ms covers that.
+#: How much later than its decision a node's answer may reach the wire. Measured in these
+#: runs: 0.3-1.6 ms (an EMCY after a malformed RPDO: median 0.15, max 5.3 ms of 238); the rest
+#: is for a stall of the guest at that moment, 10-50 ms at a time on a loaded host (longer
+#: ones, up to 0.2 s in one process, were seen too, none at a reaction in 18 runs).
 WIRE_MARGIN_NS = 50_000_000
 # CiA 402 controlword "quick stop": bits 7, 2, 1 = 0, 0, 1 (bit 0 either)
 _QUICK_STOP_MASK, _QUICK_STOP = 0b1000_0110, 0b0000_0010
