@@ -236,13 +236,12 @@ def run_episode(cfg: EpisodeConfig, *, plant: Plant | None = None, log_path: Pat
             devices = [drive, SimulatedEncoder(cfg.rig, master, upper=False, sim=cfg.sim),
                        SimulatedEncoder(cfg.rig, master, upper=True, sim=cfg.sim),
                        controller]
-            nodes, faults = with_faults(devices, cfg.rig, held=bringup is not None)
+            # faults act from the loop's NMT START on (rig.bus.faults), after any bring-up
+            nodes, faults = with_faults(devices, cfg.rig)
             brought_up = None
             if bringup is not None:  # the devices first; the controller (and faults) after
                 master.add_nodes(nodes[:3])
                 brought_up = _bring_up(master, cfg.rig, bringup, log)
-                if faults is not None:
-                    faults.begin(master.now)
                 master.add_nodes(nodes[3:])
             else:
                 master.add_nodes(nodes)

@@ -4,7 +4,8 @@ Like libcosim's manipulators it sits where a node's frames enter the bus, so it 
 virtual and in real time: :func:`with_faults` wraps each node so that what it sends passes the
 layer (drop, delay, corrupt, duplicate, malformed, silence), and adds one node, ``faults``,
 that injects frames of its own (spoof, babble, fuzz) and sends the delayed ones. Every
-injected fault is an event (``/events``, source ``faults``) and a count in
+injected fault is an event (``/events``, source ``faults``; at the time of what its node was
+handling, with ``clock_ns``, the run clock when the layer acted) and a count in
 :meth:`FaultLayer.summary`. Random choices come from one generator per spec seeded from the
 run's seed, so a virtual-time run is reproducible.
 
@@ -28,19 +29,26 @@ fuzz       random frames (rig IDs and others, any DLC,        RATE, at, for
 =========  =================================================  ==============================
 
 ``p`` defaults to 1, ``at`` to 0 and ``for`` to the rest of the run; ``id`` and ``node`` limit
-the frame faults to frames with one of those IDs / from that node (default: all).
+the frame faults to frames with one of those IDs / from that node (default: all). Times count
+from the network's start, the first NMT START as the bus delivered it (the same instant for
+every process on a SocketCAN bus; a few microseconds into a virtual-time run); before it no
+fault applies, so the start itself and what comes before it (bring-up) are left alone.
+
+A run split over processes (``dip-rig drive`` and ``dip-rig control``) gives every process
+the same specs, and each applies its share (:func:`with_faults`): a frame fault in the process
+of the frame's sender, so each frame passes one layer; the injected frames from one process.
 """
 
 from __future__ import annotations
 
 import random
-from collections.abc import Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Final, Literal, get_args
+from typing import Any, Final, Literal, get_args
 
 from rig.bus.frames import Frame
 from rig.bus.node import Interposed, Node, NodePort, SendHook
-from rig.canopen.protocol import CobId
+from rig.canopen.protocol import CobId, NmtCommand
 from rig.errors import ConfigError
 from rig.rig_config import NS, RigConfig, seconds_to_ns
 
@@ -49,6 +57,7 @@ FaultKind = Literal["drop", "delay", "corrupt", "duplicate", "malformed", "silen
 KINDS: Final = get_args(FaultKind)
 _FRAME_KINDS: Final = frozenset({"drop", "delay", "corrupt", "duplicate", "malformed",
                                  "silence"})
+_INJECTED_KINDS: Final = frozenset({"spoof", "babble", "fuzz"})
 _KEYS: Final[dict[str, frozenset[str]]] = {
     "drop": frozenset({"p", "id", "node", "at", "for"}),
     "delay": frozenset({"s", "p", "id", "node", "at", "for"}),
@@ -203,32 +212,32 @@ def parse_faults(texts: Sequence[str]) -> tuple[FaultSpec, ...]:
 
 
 class FaultLayer:
-    """The faults of one run and their counts. Build with :func:`with_faults`."""
+    """The faults of one run (of this process's share of it) and their counts. Build with
+    :func:`with_faults`; ``inject``: this process sends the spoof, babble and fuzz frames."""
 
-    def __init__(self, specs: Sequence[FaultSpec], seed: int, origin_ns: int | None = 0
-                 ) -> None:
+    def __init__(self, specs: Sequence[FaultSpec], seed: int, *, inject: bool = True,
+                 origin_ns: int | None = None) -> None:
         self.specs = tuple(specs)
-        #: When the specs' times count from (run ns); None: not begun, frames pass unharmed
-        #: (a virtual-time run's bring-up, before its loop: see :meth:`begin`).
-        self.origin_ns = origin_ns
+        self.inject = inject
         self._rngs = [random.Random(f"{seed}:fault:{i}:{s.text}") for i, s in enumerate(specs)]
         self._frame_specs = [(s, r) for s, r in zip(self.specs, self._rngs, strict=True)
                              if s.kind in _FRAME_KINDS]
         self.counts: dict[str, int] = {}
-        self.injector = _Injector(self)
-
-    def begin(self, origin_ns: int) -> None:
-        """Make the faults act from now on, their times counted from ``origin_ns``."""
+        #: Fault time 0 (run ns): given, or the network's start (the first NMT START seen).
         self.origin_ns = origin_ns
+        self.injector = _Injector(self)
 
     def summary(self) -> dict[str, object]:
         return {"specs": [s.text for s in self.specs], "injected": dict(self.counts)}
 
-    def _count(self, spec: FaultSpec, frame: Frame, sender: str, **more: object) -> None:
+    def _count(self, spec: FaultSpec, frame: Frame, sender: str, now_ns: int,
+               **more: object) -> None:
+        # the event has the time of the event being handled; ``clock_ns`` is the run clock
+        # when the layer acted (later in real time, when the loop woke late)
         self.counts[spec.kind] = self.counts.get(spec.kind, 0) + 1
         self.injector.port.event(INJECTOR_NAME, spec.kind, {
             "spec": spec.text, "can_id": frame.can_id, "sender": sender,
-            "data": frame.data.hex(), **more})
+            "data": frame.data.hex(), "clock_ns": now_ns, **more})
 
     def hook(self, sender: str) -> SendHook:
         """The layer in the send path of node ``sender`` (rig.bus.node.Interposed)."""
@@ -236,41 +245,41 @@ class FaultLayer:
 
     def outgoing(self, frame: Frame, sender: str, port: NodePort) -> None:
         """A node sends ``frame`` through ``port``: apply the frame faults, then send."""
-        if self.origin_ns is None:
+        now = port.now_ns()
+        if self.origin_ns is None:  # the network has not started: no fault yet
             port.send(frame)
             return
-        now = port.now_ns()
-        t = now - self.origin_ns  # on the specs' clock
+        t = now - self.origin_ns
         copies = 1
         delay = 0
         for spec, rng in self._frame_specs:
             if not spec.active(t) or not spec.matches(frame, sender):
                 continue
             if spec.kind == "silence":
-                self._count(spec, frame, sender)
+                self._count(spec, frame, sender, now)
                 return
             if spec.p < 1.0 and rng.random() >= spec.p:
                 continue
             if spec.kind == "drop":
-                self._count(spec, frame, sender)
+                self._count(spec, frame, sender, now)
                 return
             if spec.kind == "corrupt" and frame.data:
                 data = bytearray(frame.data)
                 for _ in range(spec.bits):
                     bit = rng.randrange(len(data) * 8)
                     data[bit // 8] ^= 1 << (bit % 8)
-                self._count(spec, frame, sender, corrupted=bytes(data).hex())
+                self._count(spec, frame, sender, now, corrupted=bytes(data).hex())
                 frame = frame._replace(data=bytes(data))
             elif spec.kind == "malformed":
                 n = rng.choice([k for k in range(9) if k != len(frame.data)])
                 cut = (frame.data + bytes(rng.randrange(256) for _ in range(8)))[:n]
-                self._count(spec, frame, sender, dlc=n)
+                self._count(spec, frame, sender, now, dlc=n)
                 frame = frame._replace(data=cut)
             elif spec.kind == "duplicate":
-                self._count(spec, frame, sender)
+                self._count(spec, frame, sender, now)
                 copies += 1
             elif spec.kind == "delay":
-                self._count(spec, frame, sender, delay_ns=spec.delay_ns)
+                self._count(spec, frame, sender, now, delay_ns=spec.delay_ns)
                 delay += spec.delay_ns
         for _ in range(copies):
             if delay:
@@ -283,9 +292,11 @@ _FUZZ_OTHER_SHARE: Final = 0.3  # of fuzz frames on IDs the rig does not use
 
 
 class _Injector(Node):
-    """Sends the injected frames (spoof, babble, fuzz) and the delayed ones."""
+    """Sends the injected frames (spoof, babble, fuzz) and the delayed ones; listens for the
+    network's start (it refuses nothing: a bad frame there is for the other nodes to count)."""
 
     name = INJECTOR_NAME
+    accepts = remote_ok = frozenset({int(CobId.NMT)})
 
     def __init__(self, layer: FaultLayer) -> None:
         super().__init__()
@@ -301,10 +312,23 @@ class _Injector(Node):
         self.port.arm_timer(at_ns, tag)
 
     def start(self, now_ns: int) -> None:
-        origin = self._layer.origin_ns or 0
-        for i, spec in enumerate(self._layer.specs):
-            if spec.kind in ("spoof", "babble", "fuzz"):
-                self.port.arm_timer(max(now_ns, origin + spec.at_ns), f"inject:{i}")
+        if self._layer.origin_ns is not None:  # given: no waiting for the network's start
+            self._begin(max(now_ns, self._layer.origin_ns))
+
+    def on_frame(self, frame: Frame, now_ns: int) -> None:
+        data = frame.data
+        if (self._layer.origin_ns is not None or frame.is_remote or len(data) != 2
+                or data[0] != NmtCommand.START):
+            return
+        self._layer.origin_ns = now_ns
+        self._begin(now_ns)
+
+    def _begin(self, origin_ns: int) -> None:
+        layer = self._layer
+        if layer.inject:
+            for i, spec in enumerate(layer.specs):
+                if spec.kind in _INJECTED_KINDS:
+                    self.port.arm_timer(origin_ns + spec.at_ns, f"inject:{i}")
 
     def on_timer(self, tag: str, now_ns: int) -> None:
         what, _, key = tag.partition(":")
@@ -317,7 +341,8 @@ class _Injector(Node):
         if not spec.active(now_ns - (self._layer.origin_ns or 0)):
             return
         frame = self._make(i, spec, rng)
-        self._layer._count(spec, frame, self.name, extended=frame.is_extended,
+        self._layer._count(spec, frame, self.name, self.port.now_ns(),
+                           extended=frame.is_extended,
                            remote=frame.is_remote)
         self.port.send(frame)
         period = NS / spec.rate_hz
@@ -349,24 +374,44 @@ class _Injector(Node):
         return self._layer.summary()
 
 
-def with_faults(nodes: Sequence[Node], rig: RigConfig, *, held: bool = False
+def with_faults(nodes: Sequence[Node], rig: RigConfig, *, elsewhere: Collection[str] = (),
+                inject: bool = True, origin_ns: int | None = None
                 ) -> tuple[list[Node], FaultLayer | None]:
-    """``nodes`` with ``rig.faults`` applied (the list to run, and the layer), or as they are;
-    ``held``: the faults act only once :meth:`FaultLayer.begin` says from when.
+    """``nodes`` with ``rig.faults`` applied (the list to run, and the layer), or as they are.
+    The specs' times count from ``origin_ns`` (run ns) if given, else from the network's
+    start (what comes before it, a bring-up say, is then left alone).
+
+    In a run split over processes each wraps its own nodes: ``elsewhere`` names the nodes the
+    other processes run (a ``node=`` spec naming one of them applies there, not here), and
+    only the process with ``inject`` sends the spoof, babble and fuzz frames.
 
     Raises ConfigError for a bad spec or a ``node=`` that names no node.
     """
     if not rig.faults:
         return list(nodes), None
     specs = parse_faults(rig.faults)
-    names = {n.name for n in nodes}
+    names = {n.name for n in nodes} | set(elsewhere)
     for spec in specs:
         if spec.node is not None and spec.node not in names:
             raise ConfigError(f"--fault {spec.text!r}: no node {spec.node!r} "
                               f"(nodes: {', '.join(sorted(names))})")
-    layer = FaultLayer(specs, rig.seed, None if held else 0)
+    layer = FaultLayer(specs, rig.seed, inject=inject, origin_ns=origin_ns)
     return [*(Interposed(n, layer.hook(n.name)) for n in nodes), layer.injector], layer
 
 
-__all__ = ["KINDS", "FaultLayer", "FaultSpec", "parse_fault", "parse_faults",
-           "with_faults"]
+def combined_summary(*summaries: Mapping[str, Any] | None) -> dict[str, object]:
+    """One run's :meth:`FaultLayer.summary` from those of its processes (None: a process
+    that ran no layer or left no summary): the specs, each kind's count summed."""
+    specs: list[str] = []
+    injected: dict[str, int] = {}
+    for summary in summaries:
+        if not summary:
+            continue
+        specs = specs or list(summary.get("specs", []))
+        for kind, n in dict(summary.get("injected", {})).items():
+            injected[kind] = injected.get(kind, 0) + int(n)
+    return {"specs": specs, "injected": injected} if specs else {}
+
+
+__all__ = ["KINDS", "FaultLayer", "FaultSpec", "combined_summary", "parse_fault",
+           "parse_faults", "with_faults"]

@@ -7,6 +7,7 @@ rig's takes it, and the ones that simulate read it with :func:`sim_config`.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from pathlib import Path
 from typing import Any
@@ -54,6 +55,13 @@ def add_plant_arguments(p: argparse.ArgumentParser) -> None:
                         "J1, J2, f, b1, b2, g, track_limit); repeatable")
 
 
+def add_fall_angle_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--fall-angle", type=float, default=30.0, metavar="DEG",
+                   help="either link beyond this is a fall, which ends the run (default 30); "
+                        "a fault run that must go on after the drive stopped: a large value, "
+                        "with --param track_limit=... for the cart")
+
+
 def plant_params(args: argparse.Namespace) -> Any:
     from rig.plant_params import PlantParams
 
@@ -66,6 +74,9 @@ def add_controller_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--zeta", type=float, help="pole placement: damping factor of the dominant pair")
     g.add_argument("--wn", type=float, help="pole placement: natural frequency, rad/s")
     g.add_argument("--max-force", type=float, default=100.0, help="output saturation, N")
+    g.add_argument("--reenable", action="store_true",
+                   help="after a safe stop, enable the drive again (fault reset included) once "
+                        "the feedback is back (default: stay stopped)")
 
 
 def add_rig_arguments(p: argparse.ArgumentParser) -> None:
@@ -99,7 +110,7 @@ def controller_config(args: argparse.Namespace, params: Any) -> Any:
         gains = place_gains(model, args.zeta, args.wn)
     else:
         gains = lqr_gains(model)
-    return gains.controller(args.max_force)
+    return dataclasses.replace(gains.controller(args.max_force), reenable=args.reenable)
 
 
 def rig_config(args: argparse.Namespace) -> Any:

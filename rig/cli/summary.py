@@ -53,5 +53,6 @@ def print_safety(safety: dict[str, Any], loop_start_s: float = 0.0) -> None:
             print(f"  safe stop by {node} at {stop['t_ns'] * 1e-9 - loop_start_s:.3f} s: "
                   f"{stop['cause']} "
                   f"({stop['periods']:.1f} control periods after it began)")
-    print(f"  commands applied by the drive that the controller did not send: "
-          f"{safety.get('forged_commands', 0)}")
+    forged = safety.get("forged_commands", 0)
+    print("  commands applied by the drive that the controller did not send: "
+          + ("unknown (a side's log does not say)" if forged is None else str(forged)))

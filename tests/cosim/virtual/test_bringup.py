@@ -139,7 +139,7 @@ def test_an_sdo_answer_lost_is_a_timeout_in_virtual_time() -> None:
     with Plant() as plant:
         plant.start()
         master = VirtualTimeMaster(plant, rig, SimConfig())
-        nodes, _ = with_faults(_devices(rig, master), rig)
+        nodes, _ = with_faults(_devices(rig, master), rig, origin_ns=0)  # the bring-up's
         master.add_nodes(nodes)
         with pytest.raises(BringupError, match=r"node 2: reading 0x1000:00 .* no SDO response"):
             bring_up_virtual(master, rig, VirtualBringup(sdo_timeout_s=0.25))
