@@ -93,6 +93,17 @@ def add_rig_arguments(p: argparse.ArgumentParser) -> None:
                    help="uniform random extra latency per frame, 0..SECONDS (seeded)")
     g.add_argument("--encoder-noise", type=float, default=0.0, metavar="COUNTS",
                    help="std dev of angle encoder noise, counts (seeded)")
+    s = p.add_argument_group("supervision (in control periods; a loaded or slow host may "
+                             "need more than the defaults)")
+    s.add_argument("--feedback-timeout", type=int, default=2, metavar="PERIODS",
+                   help="the controller quick-stops the drive when no complete feedback set "
+                        "came for this many periods (default 2)")
+    s.add_argument("--rpdo-timeout", type=int, default=3, metavar="PERIODS",
+                   help="the drive quick-stops when no command (RPDO1) came for this many "
+                        "periods (default 3)")
+    s.add_argument("--sync-timeout", type=int, default=3, metavar="PERIODS",
+                   help="the drive quick-stops when no SYNC came for this many periods "
+                        "(default 3)")
     from rig.cli.faults import add_fault_argument
     add_fault_argument(g)
 
@@ -119,6 +130,9 @@ def rig_config(args: argparse.Namespace) -> Any:
 
     return RigConfig(control_period_ns=seconds_to_ns(args.period, "--period"),
                      bitrate=args.bitrate, seed=args.seed,
+                     feedback_timeout_periods=args.feedback_timeout,
+                     rpdo_timeout_periods=args.rpdo_timeout,
+                     sync_timeout_periods=args.sync_timeout,
                      latency_jitter_ns=seconds_to_ns(args.jitter, "--jitter"),
                      faults=fault_specs(args)).with_delay(
                          command_s=args.delay, feedback_s=args.feedback_delay)

@@ -95,8 +95,12 @@ def rig_argv(rig: RigConfig) -> list[str]:
                         "--feedback-delay", _seconds(rig.feedback_delay_ns),
                         "--bitrate", str(rig.bitrate), "--seed", str(rig.seed),
                         "--jitter", _seconds(rig.latency_jitter_ns),
+                        "--feedback-timeout", str(rig.feedback_timeout_periods),
+                        "--rpdo-timeout", str(rig.rpdo_timeout_periods),
+                        "--sync-timeout", str(rig.sync_timeout_periods),
                         *(arg for spec in rig.faults for arg in ("--fault", spec))],
-                       rig, rig_config, "period, delays, bit rate, seed, jitter and faults")
+                       rig, rig_config,
+                       "period, delays, bit rate, seed, jitter, supervision and faults")
 
 
 def sim_argv(sim: SimConfig) -> list[str]:

@@ -411,8 +411,9 @@ def test_side_command_lines_rebuild_the_configuration() -> None:
     cfg = EpisodeConfig(controller=ControllerConfig(gains=(1.5, -2.0, 3.25, 4.0, -5.0, 6.125),
                                                     max_force_n=80.0, description="mine",
                                                     reenable=True),
-                        rig=RigConfig(seed=3, control_period_ns=4 * MS,
-                                      bitrate=250_000).with_delay(0.012, 0.003),
+                        rig=RigConfig(seed=3, control_period_ns=4 * MS, bitrate=250_000,
+                                      feedback_timeout_periods=4, rpdo_timeout_periods=5,
+                                      sync_timeout_periods=6).with_delay(0.012, 0.003),
                         sim=SimConfig(encoder_noise_counts=0.5),
                         params=PlantParams(m1=0.4), duration_s=2.5, theta1_deg=2.0,
                         fall_angle_deg=1e6)
