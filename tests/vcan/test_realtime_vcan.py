@@ -37,7 +37,7 @@ from rig.cli.main import main
 from rig.errors import LogFormatError
 from rig.logs.reader import frame_latencies_ns, read_frames, read_metadata, recover
 from rig.logs.run_config import read_logged_config
-from rig.replay.check import CheckReport, check_controller
+from rig.replay.check import check_controller
 from rig.rig_config import RigConfig
 
 pytestmark = [pytest.mark.vcan, pytest.mark.realtime]
@@ -189,28 +189,10 @@ def test_real_time_agrees_with_virtual_time(both_delayed: OneProcessRun, tmp_pat
     assert worst < THETA1_AGREEMENT_DEG, f"max |dtheta1| {worst:.4f} deg"
 
 
-def _replays(check: CheckReport, run: RealtimeRun) -> bool:
-    """The re-simulated controller sent what the log holds, bit for bit and in order, up to
-    the moment its supervision found the feedback missing, if it did.
-
-    Why the exception: that decision is made at a SYNC timer from the feedback's kernel rx
-    times. A frame the kernel stamped just before the timer's due time can reach the socket
-    just after the runner fired the timer (seen in User-Mode Linux, where softirq delivery
-    lags behind a SCHED_FIFO loop); the re-simulation, in rx order, then decides one cycle
-    apart. Everything before the loss must still agree.
-    """
-    if check.ok:
-        return True
-    stops = [s for s in run.summary["controller"]["safe_stops"]
-             if s["cause"] == "feedback missing"]
-    first = check.first_difference
-    return bool(stops) and first is not None and first.t_ns >= int(stops[0]["since_ns"])
-
-
 def test_the_controllers_own_log_replays(run: RealtimeRun) -> None:
     """The control side's log alone, as against a real drive: it holds the drive's frames too."""
     check = check_controller(run.side_logs["control"])
-    assert _replays(check, run), check.describe()
+    assert check.ok, check.describe()
 
 
 def test_the_controller_re_simulates_on_the_real_time_log(run: RealtimeRun) -> None:
@@ -218,7 +200,7 @@ def test_the_controller_re_simulates_on_the_real_time_log(run: RealtimeRun) -> N
     the recorded feedback with the recorded commands, bit for bit and in order."""
     assert run.merged_log is not None
     check = check_controller(run.merged_log)
-    assert _replays(check, run), check.describe()
+    assert check.ok, check.describe()
     assert check.by_id[COMMAND_ID] > 0.9 * run.summary["controller"]["sync_cycles"]
     assert check.tx_lag_ns is not None
 
