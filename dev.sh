@@ -22,6 +22,12 @@ setup() {
         rm -f .venv/.stamp-*; touch "$stamp"
     fi
     .venv/bin/dip-rig build-fmu >/dev/null  # fast, and proves the C toolchain works
+    # the compiled hot path (rig.compiled): mypyc into build/compiled/<key>/, once per change
+    # of the sources (about a minute); it needs the interpreter's C headers
+    .venv/bin/python -c 'import os, sys, sysconfig
+sys.exit(not os.path.exists(os.path.join(sysconfig.get_paths()["include"], "Python.h")))' \
+        || tools/apt-ensure python3-dev
+    .venv/bin/python tools/build_compiled.py
     # bytecode for every module now: a real-time run that imports a module for the first time
     # (User-Mode Linux: over hostfs) would otherwise write it mid-loop and stall for ms
     .venv/bin/python -m compileall -q rig cosim tests benchmarks >/dev/null

@@ -1,16 +1,22 @@
 """Cost of a whole rig episode against the bare plant-stepping loop, side by side.
 
-    .venv/bin/python benchmarks/bench_rig.py
+    .venv/bin/python benchmarks/bench_rig.py [--episodes-only]
 
 A 10 s episode (1 ms plant step, 5 ms control period, LQR, 3 degree tilt) with every frame,
 plant state and controller signal logged to MCAP, against stepping the same FMU for the same
 10 s with nothing else (``Plant.step``: setFloat64, doStep, getFloat64, the FMI way; also shown:
 the same loop on ``step_state``, which the rig's stepper calls, one foreign call a step), and the
-episode without a log, to split bus+nodes from logging.
+episode without a log, to split bus+nodes from logging. With the compiled hot path
+(rig.compiled) in use, the two episode rows are also measured in plain Python (a child
+process with DIP_RIG_PURE_PYTHON=1, same machine, same script run).
 """
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -18,6 +24,7 @@ from _timing import best_of, table
 
 from cosim.plant.fmu_plant import Plant
 from cosim.virtual.episode import EpisodeConfig, run_episode
+from rig import compiled
 from rig.control.design import lqr_gains
 from rig.control.linear_model import LinearModel
 from rig.plant_params import PlantParams
@@ -48,26 +55,45 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "bench.mcap"
         result = run_episode(cfg, plant=plant, log_path=log)
-        t_bare = best_of(bare)
-        t_fast = best_of(bare_fast)
         t_logged = best_of(lambda: run_episode(cfg, plant=plant, log_path=log,
                                                measure_delay=False))
         t_nolog = best_of(lambda: run_episode(cfg, plant=plant))
+        if "--episodes-only" in sys.argv:  # the plain-Python child of the run below
+            print(json.dumps([t_logged, t_nolog]))
+            return
+        t_bare = best_of(bare)
+        t_fast = best_of(bare_fast)
         size = log.stat().st_size
+    pure = _plain_python_episodes() if compiled.active() else None
     ms = 1e3
     print(f"10 s episode: {result.frames} frames, {steps} plant states, "
           f"{result.controller['commands']} commands; log {size / 1e6:.2f} MB; "
           f"held upright: {result.stabilized}")
-    table([("bare plant loop (Plant.step x 10000)", t_bare * ms, "baseline"),
-           ("bare loop, one call a step (step_state)", t_fast * ms,
-            "what the rig's stepper calls"),
-           ("rig episode, every frame logged to MCAP", t_logged * ms,
-            f"real-time factor {DURATION_S / t_logged:.0f}x"),
-           ("rig episode, no log", t_nolog * ms,
-            f"real-time factor {DURATION_S / t_nolog:.0f}x")], baseline=t_bare * ms,
-          unit="ms")
+    rows = [("bare plant loop (Plant.step x 10000)", t_bare * ms, "baseline"),
+            ("bare loop, one call a step (step_state)", t_fast * ms,
+             "what the rig's stepper calls"),
+            ("rig episode, every frame logged to MCAP", t_logged * ms,
+             f"real-time factor {DURATION_S / t_logged:.0f}x"),
+            ("rig episode, no log", t_nolog * ms,
+             f"real-time factor {DURATION_S / t_nolog:.0f}x")]
+    if pure is not None:
+        rows += [("  the same, logged, plain Python", pure[0] * ms,
+                  f"compiled: {pure[0] / t_logged:.2f}x faster"),
+                 ("  the same, no log, plain Python", pure[1] * ms,
+                  f"compiled: {pure[1] / t_nolog:.2f}x faster")]
+    table(rows, baseline=t_bare * ms, unit="ms")
+    print(f"compiled hot path: {compiled.active() or 'none (plain Python)'}")
     print("goal: rig episode with logging <= 3.00x the bare loop")
     plant.close()
+
+
+def _plain_python_episodes() -> tuple[float, float]:
+    """The logged and unlogged episode times (s) of this script in plain Python."""
+    env = {**os.environ, compiled.PURE_ENV: "1"}
+    out = subprocess.run([sys.executable, __file__, "--episodes-only"], env=env, check=True,
+                         capture_output=True, text=True).stdout
+    logged, nolog = json.loads(out.splitlines()[-1])
+    return float(logged), float(nolog)
 
 
 if __name__ == "__main__":

@@ -10,12 +10,18 @@ another. Default: what ``dip-rig tune`` does, ``tune_on_rig`` with ``make_execut
 Every row must find the same best (zeta, wn), the same best fitness and the same convergence
 history as the baseline; the table says whether it did. Ratios are wall time to the
 baseline's (below 1: faster). One run each, all in this script run, so a busy machine slows
-them alike; ``--logged`` adds the serial run with an MCAP log of every episode.
+them alike; ``--logged`` adds the serial run with an MCAP log of every episode. With the
+compiled hot path (rig.compiled) in use, the default tuning also runs in plain Python (a child
+process with DIP_RIG_PURE_PYTHON=1) and must give the same result.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import subprocess
+import sys
 import tempfile
 from collections.abc import Callable
 from concurrent.futures import Executor
@@ -26,6 +32,7 @@ from _timing import table
 from cosim.studies.paper_model import tune_paper
 from cosim.virtual.episode import EpisodeConfig
 from cosim.virtual.episode_runner import VirtualEpisodeRunner
+from rig import compiled
 from rig.rig_config import ControllerConfig
 from rig.tuning.executors import InlineExecutor, make_executor, usable_cpus
 from rig.tuning.tuner import TuningResult, TuningSpec, tune_on_rig
@@ -44,6 +51,7 @@ def main() -> None:
     ap.add_argument("--no-dask", action="store_true", help="skip the local Dask cluster run")
     ap.add_argument("--logged", action="store_true",
                     help="add the serial unpruned run with a log of every episode")
+    ap.add_argument("--default-only", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     spec = TuningSpec(delay_s=args.delay, seed=args.seed)
     runner = VirtualEpisodeRunner(
@@ -52,6 +60,14 @@ def main() -> None:
     def run(executor: Executor, prune: bool, log_dir: Path | None = None) -> TuningResult:
         return tune_on_rig(spec, runner, executor=executor, prune=prune, log_dir=log_dir)
 
+    if args.default_only:  # the plain-Python child: the default tuning, as JSON
+        executor, release = make_executor("auto")
+        try:
+            res = run(executor, prune=True)
+        finally:
+            release()
+        print(json.dumps([res.wall_time_s, res.zeta, res.wn, res.fitness, res.history]))
+        return
     base = run(InlineExecutor(), prune=False)
     results: list[tuple[str, TuningResult]] = []
 
@@ -77,6 +93,14 @@ def main() -> None:
                 address = cluster.scheduler_address.removeprefix("tcp://")
                 add(f"pruning, local Dask cluster ({usable_cpus()} workers)",
                     lambda: make_executor(f"dask://{address}"))
+    if compiled.active():
+        env = {**os.environ, compiled.PURE_ENV: "1"}
+        out = subprocess.run([sys.executable, __file__, "--default-only", "--delay",
+                              str(args.delay), "--seed", str(args.seed)], env=env, check=True,
+                             capture_output=True, text=True).stdout
+        wall, zeta, wn, fitness, history = json.loads(out.splitlines()[-1])
+        pure_same = (zeta, wn, fitness, tuple(history)) == (base.zeta, base.wn, base.fitness,
+                                                             base.history)
     if args.logged:
         with tempfile.TemporaryDirectory() as tmp:
             results.append(("serial unpruned, every episode logged to MCAP",
@@ -92,11 +116,16 @@ def main() -> None:
                      f"{base.wall_time_s / res.wall_time_s:5.2f}x faster; "
                      f"{res.pruned} episodes pruned; same best and history: "
                      f"{'yes' if _same(res, base) else 'NO'}"))
+    if compiled.active():
+        rows.append(("default, plain Python (no compiled build)", wall,
+                     f"{base.wall_time_s / wall:5.2f}x faster; same best and history: "
+                     f"{'yes' if pure_same else 'NO'}"))
     rows.append(("paper's linear model + corrected Pade", pade.computation_s,
                  f"best {pade.fitness:.5g} at ({pade.zeta:.4f}, {pade.wn:.4f})"))
     table(rows, baseline=base.wall_time_s, unit="wall (s)")
     lo, hi = min(PAPER_TIMES_S), max(PAPER_TIMES_S)
     print(f"{'paper, Table II (its linear model, its machine)':44s} {lo:5.2f}-{hi:5.2f}")
+    print(f"compiled hot path: {compiled.active() or 'none (plain Python)'}")
     default = results[1][1]
     speed = base.wall_time_s / default.wall_time_s
     print(f"default tuning: {default.wall_time_s:.1f} s, {speed:.2f}x the baseline's speed "

@@ -29,6 +29,7 @@ from typing import Any, cast
 
 from canopen.objectdictionary import ObjectDictionary, ODVariable, import_od
 from canopen.sdo import SdoAbortedError, SdoServer
+from mypy_extensions import mypyc_attr
 
 from rig.bus.frames import Frame
 from rig.bus.node import Node, NodePort
@@ -156,7 +157,7 @@ class SlaveDictionary:
             return var.encode_raw(read())
         return self.values[index, subindex]
 
-    def set_data(self, index: int, subindex: int, data: bytes,
+    def set_data(self, index: int, subindex: int, data: bytes | bytearray,
                  check_writable: bool = False) -> None:
         var = self.variable(index, subindex)
         if check_writable and not var.writable:
@@ -316,6 +317,7 @@ class SdoEndpoint:
                                 ) from exc
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # compiled: see rig.compiled
 class CanOpenSlave(Node):
     """A node with an object dictionary: SDO server, PDOs from the mapping, NMT resets.
 

@@ -12,6 +12,8 @@ import random
 from collections import Counter
 from typing import Protocol
 
+from mypy_extensions import mypyc_attr
+
 from cosim.devices import device_od
 from cosim.devices.canopen_slave import SDO_RX_BASE, CanOpenSlave
 from rig.bus.frames import Frame
@@ -53,6 +55,7 @@ class PlantAccess(Protocol):
         """Whether the cart rests against an end stop."""
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # compiled: see rig.compiled
 class _CanOpenDevice(CanOpenSlave):
     """NMT slave behaviour shared by the devices: boot-up, heartbeat, start/stop, resets.
 
@@ -133,11 +136,12 @@ class _CanOpenDevice(CanOpenSlave):
             self.arm_heartbeat(self.port.now_ns())
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # compiled: see rig.compiled
 class SimulatedDrive(_CanOpenDevice):
     """Servo drive + belt: torque in, cart force out; position/velocity from the motor encoder."""
 
     name = "drive"
-    node_id = NodeId.DRIVE
+    node_id = int(NodeId.DRIVE)
     accepts = frozenset({_SYNC, _NMT, _RPDO1, _CONTROLLER_HB, SDO_RX_BASE + NodeId.DRIVE})
     eds_path = DRIVE_EDS_PATH
 
@@ -292,6 +296,7 @@ class SimulatedDrive(_CanOpenDevice):
                 "heartbeat_recoveries": self._hb_watch.recoveries}
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # compiled: see rig.compiled
 class SimulatedEncoder(_CanOpenDevice):
     """A joint encoder: angle and speed in counts, sampled at SYNC.
 
@@ -302,7 +307,7 @@ class SimulatedEncoder(_CanOpenDevice):
     eds_path = ENCODER_EDS_PATH
 
     def __init__(self, rig: RigConfig, plant: PlantAccess, *, upper: bool) -> None:
-        self.node_id = NodeId.ENC_UPPER if upper else NodeId.ENC_LOWER
+        self.node_id = int(NodeId.ENC_UPPER if upper else NodeId.ENC_LOWER)
         self.name = "encoder_upper" if upper else "encoder_lower"
         self.accepts = frozenset({_SYNC, _NMT, SDO_RX_BASE + self.node_id})
         super().__init__(rig)

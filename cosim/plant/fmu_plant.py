@@ -18,6 +18,7 @@ from __future__ import annotations
 import ctypes
 import math
 import shutil
+import struct
 import weakref
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -35,6 +36,9 @@ from rig.errors import ConfigError, PlantError
 from rig.plant_params import PlantParams
 
 DEFAULT_STEP_NS = 1_000_000  # 1 ms communication step
+GRID_BATCH = 64  # most steps of one Plant.step_grid call
+#: ``GRID_STATE(plant.grid_states, 48 * k)``: the six states after step k of ``step_grid``
+GRID_STATE = struct.Struct("6d").unpack_from
 
 
 @contextmanager
@@ -155,6 +159,22 @@ class Plant:
             fast.argtypes = [vp, ctypes.c_double, ctypes.c_double, ctypes.c_double, dp]
             fast.restype = ctypes.c_int
         self._step_fast = fast
+        # and dipStepGrid: several such steps in one call (the stepper's whole grid steps)
+        grid: Any = None
+        if fast is not None:
+            try:
+                grid = dll["dipStepGrid"]
+            except AttributeError:
+                grid = None
+            else:
+                ll, ip = ctypes.c_longlong, ctypes.POINTER(ctypes.c_int)
+                grid.argtypes = [vp, ll, ll, ll, ctypes.c_int, ctypes.c_double, dp, ip, dp]
+                grid.restype = ctypes.c_int
+        self._step_grid = grid
+        #: step_grid's answers: six states (STATE_FIELDS order) per step, read with
+        #: ``GRID_STATE(grid_states, 48 * k)``, and the at_limit of each step
+        self.grid_states = (ctypes.c_double * (6 * GRID_BATCH))()
+        self.grid_limits = (ctypes.c_int * GRID_BATCH)()
         self._vr_force = (ctypes.c_uint * 1)(BY_NAME["F"].vr)
         self._force = (ctypes.c_double * 1)()
         self._vr_state = (ctypes.c_uint * 6)(*[BY_NAME[n].vr for n in OUTPUT_NAMES])
@@ -278,6 +298,41 @@ class Plant:
         self._stale = False
         s = self._state
         return (s[0], s[1], s[2], s[3], s[4], s[5])
+
+    def step_grid(self, force_n: float, first_ns: int, n: int) -> tuple[int, PlantError | None]:
+        """``n`` steps (1..GRID_BATCH) holding ``force_n`` (N): the first of ``first_ns``
+        (> 0), then one communication step each; each exactly ``step_state``, in one foreign
+        call where the FMU has dipStepGrid. The states after step k are in ``grid_states``,
+        its at_limit in ``grid_limits[k]``. Returns how many steps were taken, and the
+        PlantError of the one the FMU refused (then fewer than ``n``; the caller raises it
+        once it has used the steps before it); ``step_held``'s caveat holds."""
+        if first_ns <= 0 or not 0 < n <= GRID_BATCH:
+            raise ConfigError(f"grid steps need a positive first step and 1..{GRID_BATCH} "
+                              f"steps, got {first_ns} ns and {n}")
+        grid = self._step_grid
+        if grid is None:  # the FMI way, a step at a time, into the same buffers
+            states, limits = self.grid_states, self.grid_limits
+            dt_ns = first_ns
+            for k in range(n):
+                try:
+                    states[6 * k:6 * k + 6] = list(self.step_state(force_n, dt_ns))
+                except PlantError as exc:
+                    return k, exc
+                limits[k] = self.at_limit()
+                dt_ns = self.step_ns
+            return n, None
+        time_ns = self._time_ns
+        done = grid(self._handle, time_ns, first_ns, self.step_ns, n, force_n,
+                    self.grid_states, self.grid_limits, self._state)
+        self._time_ns = time_ns + (first_ns + (done - 1) * self.step_ns if done else 0)
+        if done == n:
+            self._force[0] = force_n
+            self._stale = False
+            return n, None
+        self._force[0] = math.nan  # as _step_both after a refusal
+        self._stale = True
+        return done, PlantError(f"doStep failed at t={self._time_ns * 1e-9:.6f} s: "
+                                f"{'; '.join(self._messages)}")
 
     def _step_both(self, force_n: float, dt_ns: int) -> None:
         """Set the force, step ``dt_ns`` and read the state in one call (dipStepState): the

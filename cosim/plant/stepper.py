@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from cosim.plant.fmu_plant import Plant
+from cosim.plant.fmu_plant import GRID_BATCH, GRID_STATE, Plant
 from rig.logs.foxglove import PlantView
 from rig.logs.writer import RunLogWriter
 
@@ -64,31 +64,42 @@ class PlantStepper:
 
     def advance(self, t_ns: int) -> None:
         """Step the FMU to exactly ``t_ns``: whole grid steps, then the part step to t_ns."""
-        plant_ns = self.plant_ns
-        if plant_ns >= t_ns:
+        if self.plant_ns >= t_ns:
             return
-        plant, log, observer, force = self.plant, self._log, self._observer, self.force
-        next_grid = self.next_grid
-        watched = log is not None or observer is not None
-        while next_grid <= t_ns:  # whole grid steps (from a part step's end to the grid)
-            if watched:
-                s = plant.step_state(force, next_grid - plant_ns)
-                if log is not None:
-                    t_log = next_grid + self._offset
-                    log.plant_state(t_log, s, force, plant.at_limit())
-                    if t_log >= self._show_at:
-                        self._show_at = self._view.show(t_log, s)  # type: ignore[union-attr]
-                if observer is not None and self.stop_reason is None:
-                    self.stop_reason = observer(next_grid, s)
-                    if self.stop_reason is not None:
-                        self.stop_ns = next_grid
-            else:
-                plant.step_held(force, next_grid - plant_ns)
-            plant_ns = next_grid
-            next_grid += self.step_ns
-            self.steps += 1
-            # keep the attributes current: a failing step above leaves them right
-            self.plant_ns, self.next_grid = plant_ns, next_grid
-        if plant_ns < t_ns:  # the part step to an instant between grid points
-            plant.step_held(force, t_ns - plant_ns)
+        if self.next_grid <= t_ns:
+            self._grid_steps(t_ns)
+        if self.plant_ns < t_ns:  # the part step to an instant between grid points
+            self.plant.step_held(self.force, t_ns - self.plant_ns)
             self.plant_ns = t_ns
+
+    def _grid_steps(self, t_ns: int) -> None:
+        """The whole grid steps up to ``t_ns``, in batches of one foreign call each
+        (Plant.step_grid); each state logged and watched as it was reached."""
+        plant, log, observer, force, step = (self.plant, self._log, self._observer,
+                                             self.force, self.step_ns)
+        states, limits = plant.grid_states, plant.grid_limits
+        watched = log is not None or observer is not None
+        while self.next_grid <= t_ns:
+            grid = self.next_grid
+            n = min((t_ns - grid) // step + 1, GRID_BATCH)
+            done, error = plant.step_grid(force, grid - self.plant_ns, n)
+            if watched:
+                for k in range(done):
+                    s = GRID_STATE(states, 48 * k)
+                    if log is not None:
+                        t_log = grid + self._offset
+                        log.plant_state(t_log, s, force, limits[k] != 0)
+                        if t_log >= self._show_at:
+                            self._show_at = self._view.show(t_log, s)  # type: ignore[union-attr]
+                    if observer is not None and self.stop_reason is None:
+                        self.stop_reason = observer(grid, s)
+                        if self.stop_reason is not None:
+                            self.stop_ns = grid
+                    grid += step
+            else:
+                grid += done * step
+            if done:  # the steps taken, also when a later one failed (raised below)
+                self.plant_ns, self.next_grid = grid - step, grid
+                self.steps += done
+            if error is not None:
+                raise error

@@ -5,7 +5,7 @@ plant waits at its start state until the network starts (the controller's NMT ST
 drive), so it does not fall while the other process is still starting; from then on it follows
 the wall clock: before each node event the runner calls :meth:`RealTimePlant.tick`, which steps
 the FMU to that instant with the virtual master's rule (cosim.plant.stepper), and the fall watch
-of virtual episodes (cosim.virtual.episode.EpisodeWatch) judges it on the same grid.
+of virtual episodes (cosim.virtual.watch.EpisodeWatch) judges it on the same grid.
 
 The run ends after the duration of plant time, when the pendulum falls, on the controller's NMT
 STOP, when the controller goes silent, or on SIGINT/SIGTERM. Unless the controller stopped the
@@ -25,10 +25,10 @@ from cosim.plant.fmu_plant import Plant
 from cosim.plant.stepper import PlantStepper
 from cosim.virtual.episode import (
     EpisodeResult,
-    EpisodeWatch,
     PlantRunConfig,
     config_record,
     episode_result,
+    episode_watch,
     provenance,
 )
 from cosim.virtual.master import RunStats
@@ -72,7 +72,7 @@ class RealTimePlant:
 
     def __init__(self, plant: Plant, run: PlantRunConfig, log: RunLogWriter | None) -> None:
         self.plant, self.run, self.log = plant, run, log
-        self.watch = EpisodeWatch(run, None, run.rig.plant_step_ns)
+        self.watch = episode_watch(run, None, run.rig.plant_step_ns)
         self.origin_ns: int | None = None  # run-clock time of the plant's t = 0
         self.last_tick_ns = 0  # latest run-clock time the plant was stepped towards
         self.stepper: PlantStepper | None = None

@@ -8,7 +8,6 @@ returns an :class:`EpisodeResult` whose numbers come from the run itself.
 from __future__ import annotations
 
 import json
-import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -18,6 +17,7 @@ from cosim.devices.nodes import SimulatedDrive, SimulatedEncoder
 from cosim.plant.fmu_build import sha256
 from cosim.plant.fmu_plant import Plant, plant_for, track_end_m
 from cosim.virtual.master import RunStats, VirtualTimeMaster
+from cosim.virtual.watch import DEG, PRUNED, EpisodeWatch
 from rig.bus.faults import with_faults
 from rig.control.controller import ControllerNode
 from rig.control.supervision import safety_report
@@ -27,9 +27,6 @@ from rig.logs.run_meta import START_EPOCH_KEY, library_versions
 from rig.logs.writer import RunLogWriter
 from rig.plant_params import PlantParams
 from rig.rig_config import NS, ControllerConfig, RigConfig, seconds_to_ns
-
-DEG = math.pi / 180
-PRUNED = "pruned: the ISE passed its bound"
 
 
 def start_state(x0_m: float, theta1_deg: float, theta2_deg: float) -> tuple[float, ...]:
@@ -108,54 +105,12 @@ class EpisodeResult:
         return asdict(self)
 
 
-class EpisodeWatch:
-    """Per plant step: ISE, extremes, the last second's extremes, fall detection, progress.
-
-    A :data:`cosim.plant.stepper.StepObserver`; the virtual master and the real-time plant side
-    both call it on the plant grid with plant time (ns since the plant started).
-    """
-
-    def __init__(self, cfg: PlantRunConfig, on_progress: Callable[[float], None] | None,
-                 step_ns: int, ise_bound: float | None = None) -> None:
-        self.fall = cfg.fall_angle_deg * DEG
-        self.tail_from = seconds_to_ns(max(cfg.duration_s - 1.0, 0.0), "tail")
-        self.peak = [0.0, 0.0, 0.0]  # max |x|, |theta1|, |theta2| over the run
-        self.tail = [0.0, 0.0, 0.0]  # the same over the last second
-        self.tail_steps = 0  # plant steps seen in the last second: none, nothing is judged
-        self.limit = track_end_m(cfg.params.track_limit)
-        self.ise = 0.0  # sum over states of the integral of x_i^2 (SI units, s)
-        # the running ISE never decreases: past the bound, the run can only end above it
-        self.ise_bound = math.inf if ise_bound is None else ise_bound
-        self.dt = step_ns * 1e-9
-        self.on_progress = on_progress
-        self.next_progress = NS // 10
-
-    def __call__(self, t_ns: int, s: tuple[float, ...]) -> str | None:
-        x, th1, th2, dx, w1, w2 = s
-        # right-endpoint rule on the plant grid
-        self.ise += (x * x + th1 * th1 + th2 * th2 + dx * dx + w1 * w1 + w2 * w2) * self.dt
-        ax, a1, a2 = abs(x), abs(th1), abs(th2)
-        peak = self.peak
-        if ax > peak[0]:
-            peak[0] = ax
-        if a1 > peak[1]:
-            peak[1] = a1
-        if a2 > peak[2]:
-            peak[2] = a2
-        if t_ns >= self.tail_from:
-            self.tail_steps += 1
-            tail = self.tail
-            tail[0], tail[1], tail[2] = max(tail[0], ax), max(tail[1], a1), max(tail[2], a2)
-        if self.on_progress is not None and t_ns >= self.next_progress:
-            self.next_progress += NS // 10
-            self.on_progress(t_ns * 1e-9)
-        if a1 > self.fall or a2 > self.fall:
-            return "fell: a link passed the fall angle"
-        if ax >= self.limit:
-            return "fell: the cart hit the end of the track"
-        if self.ise > self.ise_bound:
-            return PRUNED
-        return None
+def episode_watch(cfg: PlantRunConfig, on_progress: Callable[[float], None] | None,
+                  step_ns: int, ise_bound: float | None = None) -> EpisodeWatch:
+    """The watch that judges a run of ``cfg`` on a plant grid of ``step_ns`` (ns)."""
+    return EpisodeWatch(fall_angle_deg=cfg.fall_angle_deg, duration_s=cfg.duration_s,
+                        track_end_m=track_end_m(cfg.params.track_limit), step_ns=step_ns,
+                        on_progress=on_progress, ise_bound=ise_bound)
 
 
 def provenance(plant: Plant) -> dict[str, str]:
@@ -212,7 +167,7 @@ def run_episode(cfg: EpisodeConfig, *, plant: Plant | None = None, log_path: Pat
                                                          time.time_ns() if start_epoch_ns is None
                                                          else start_epoch_ns)}))
                 log.metadata("provenance", provenance(plant))
-            watch = EpisodeWatch(cfg, on_progress, cfg.rig.plant_step_ns, ise_bound)
+            watch = episode_watch(cfg, on_progress, cfg.rig.plant_step_ns, ise_bound)
             master = VirtualTimeMaster(plant, cfg.rig, log=log, observer=watch)
             drive = SimulatedDrive(cfg.rig, master)
             devices = [drive, SimulatedEncoder(cfg.rig, master, upper=False),

@@ -132,7 +132,10 @@ class VirtualTimeMaster:
             node.start(self.now)
         queue, stats, stepper, bus = self._queue, self.stats, self._stepper, self.bus
         pop, step, advance = heapq.heappop, self._step, stepper.advance
-        while stepper.stop_reason is None:
+        # Ends at end_ns, or at a stop reason: the observer runs only in the grid steps of the
+        # advance below (an event at t finds the plant on t's grid already). Not `while
+        # stop_reason is None`: compiled, mypyc would trust that narrowing after advance too.
+        while True:
             t = queue[0][0] if queue else end_ns + 1
             a = bus.arbitrate_at
             if a is not None and a < t:  # every event up to and at instant a has run

@@ -203,6 +203,29 @@ DIP_EXPORT int dipStepState(void *instance, double current_time, double step, do
     return (int)status;
 }
 
+/* Not FMI: n communication steps holding one force, each exactly dipStepState: the first of
+ * first_ns, then step_ns each, the time counted in integer ns from time_ns and passed as
+ * ns * 1e-9 s (as the rig's importer counts it). After step k, states[6k..6k+5] are the six
+ * states and at_limit[k] is getBoolean(at_limit); last[] holds the states after the last good
+ * step. Returns the number of steps that succeeded: n, or the index of the one refused (its
+ * Status worse than a warning; the FMU logged why). */
+DIP_EXPORT int dipStepGrid(void *instance, long long time_ns, long long first_ns,
+                           long long step_ns, int n, double force, double states[],
+                           int at_limit[], double last[STATE_SIZE]) {
+    const unsigned vr_limit = VR_AT_LIMIT;
+    long long t = time_ns, h = first_ns;
+    for (int k = 0; k < n; k++) {
+        double *s = states + (size_t)k * STATE_SIZE;
+        if (dipStepState(instance, (double)t * 1e-9, (double)h * 1e-9, force, s) > ST_WARNING)
+            return k;
+        instance_get_bool((Instance *)instance, &vr_limit, 1, &at_limit[k]);
+        memcpy(last, s, STATE_SIZE * sizeof *s);
+        t += h;
+        h = step_ns;
+    }
+    return n;
+}
+
 static Status bad_vr(Instance *inst, unsigned vr, const char *what) {
     instance_error(inst, "%s: value reference %u is not accessible this way", what, vr);
     return ST_ERROR;

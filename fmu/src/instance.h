@@ -59,6 +59,10 @@ Status instance_unsupported(Instance *inst, const char *function);
  * (as getFloat64 of the state outputs would), in one call; returns the worst Status. */
 DIP_EXPORT int dipStepState(void *instance, double current_time, double step, double force,
                             double state[STATE_SIZE]);
+/* n such steps in one call (the stepper's whole grid steps between two events): see instance.c. */
+DIP_EXPORT int dipStepGrid(void *instance, long long time_ns, long long first_ns,
+                           long long step_ns, int n, double force, double states[],
+                           int at_limit[], double last[STATE_SIZE]);
 
 /* Snapshot of everything that evolves: a plain copy of the instance minus the identity. */
 typedef struct { double real[VR_COUNT]; Params p; PlantState s; Mode mode; } Snapshot;

@@ -26,14 +26,17 @@ import struct
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import IntEnum, IntFlag
+from importlib.resources import files
 from pathlib import Path
 from typing import Final
 
 from rig.errors import ConfigError, FrameLengthError, ProtocolError
 
-DBC_PATH: Final = Path(__file__).with_name("canopen.dbc")
-DRIVE_EDS_PATH: Final = Path(__file__).with_name("drive.eds")
-ENCODER_EDS_PATH: Final = Path(__file__).with_name("encoder.eds")
+# The package's folder, not this file's: a compiled build of this module lives elsewhere.
+_DATA: Final = Path(str(files("rig.canopen")))
+DBC_PATH: Final = _DATA / "canopen.dbc"
+DRIVE_EDS_PATH: Final = _DATA / "drive.eds"
+ENCODER_EDS_PATH: Final = _DATA / "encoder.eds"
 
 # COB-ID = function code + node id (CiA 301 pre-defined connection set).
 EMCY_BASE: Final = 0x080

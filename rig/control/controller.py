@@ -15,6 +15,8 @@ from __future__ import annotations
 
 from collections import Counter
 
+from mypy_extensions import mypyc_attr
+
 from rig.bus.frames import Frame
 from rig.bus.node import Node
 from rig.canopen.cia402 import (
@@ -54,6 +56,7 @@ _QUICK_STOP = int(Command.QUICK_STOP)
 _FAULT = State.FAULT
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # compiled: see rig.compiled
 class ControllerNode(Node):
     name = "controller"
     accepts = frozenset(FEEDBACK_IDS) | _EMCY_IDS

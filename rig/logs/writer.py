@@ -40,7 +40,7 @@ from array import array
 from collections.abc import Mapping, Sequence
 from importlib.metadata import PackageNotFoundError, version
 from types import TracebackType
-from typing import IO, Any, Final, Literal
+from typing import IO, Any, Final, Literal, cast
 
 from rig.bus.frames import Frame, TimedFrame
 from rig.errors import ConfigError, LogFormatError
@@ -769,7 +769,9 @@ class RunLogWriter(McapFileWriter):
 
     def metadata(self, name: str, data: Mapping[str, str]) -> None:
         """Write a metadata record (run configuration, provenance): str keys and values."""
-        bad = [k for k, v in data.items() if not isinstance(k, str) or not isinstance(v, str)]
+        # as objects: the compiled build would refuse a non-str with a TypeError, not this check
+        items = cast(Mapping[object, object], data).items()
+        bad = [k for k, v in items if not isinstance(k, str) or not isinstance(v, str)]
         if not isinstance(name, str) or not name or bad:
             raise ConfigError(
                 f"metadata {name!r} needs a name and str keys and values; not str: {bad}")

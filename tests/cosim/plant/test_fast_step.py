@@ -1,4 +1,5 @@
-"""dipStepState (one foreign call per step) gives exactly what setFloat64/doStep/getFloat64 give."""
+"""dipStepState (one foreign call per step) and dipStepGrid (several steps per call) give
+exactly what setFloat64/doStep/getFloat64 give."""
 
 from __future__ import annotations
 
@@ -6,8 +7,8 @@ import math
 
 import pytest
 
-from cosim.plant.fmu_plant import Plant
-from rig.errors import PlantError
+from cosim.plant.fmu_plant import GRID_BATCH, GRID_STATE, Plant
+from rig.errors import ConfigError, PlantError
 from rig.plant_params import PlantParams
 
 
@@ -40,3 +41,51 @@ def test_fast_step_reports_the_fmus_refusal() -> None:
         plant.start(PlantParams(), (0.0,) * 6)
         with pytest.raises(PlantError, match="doStep failed"):
             plant.step_state(math.nan, 1_000_000)
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_grid_steps_in_one_call_are_the_single_steps(version: int) -> None:
+    """dipStepGrid (Plant.step_grid) against step_state one step at a time, and against the
+    FMI way (an FMU without it): every state, every at_limit, the time; the cart is driven
+    into its end stop and back so at_limit changes within batches."""
+    grid, single, fmi = (Plant(fmi_version=version) for _ in range(3))  # type: ignore[arg-type]
+    try:
+        assert grid._step_grid is not None
+        fmi._step_grid = fmi._step_fast = None
+        params = PlantParams(track_limit=0.05)
+        x0 = (0.0, 0.03, -0.02, 0.0, 0.1, 0.0)
+        for plant in (grid, single, fmi):
+            plant.start(params, x0)
+        limits_seen = set()
+        for k in range(300):
+            force = 40.0 * math.sin(k / 9) if k % 13 else 0.0
+            first = 1_000_000 if k % 4 else 420_000  # from a part step's end to the grid
+            n = 1 + k % 9 if k != 7 else GRID_BATCH
+            for plant in (grid, fmi):
+                assert plant.step_grid(force, first, n) == (n, None)
+            for j in range(n):
+                state = single.step_state(force, first if j == 0 else 1_000_000)
+                limit = single.at_limit()
+                limits_seen.add(limit)
+                for plant in (grid, fmi):
+                    assert GRID_STATE(plant.grid_states, 48 * j) == state
+                    assert bool(plant.grid_limits[j]) == limit
+            assert grid.time_ns == single.time_ns == fmi.time_ns
+            assert grid.state() == single.state() == fmi.state()
+            assert grid.at_limit() == single.at_limit()
+        assert limits_seen == {False, True}
+    finally:
+        for plant in (grid, single, fmi):
+            plant.close()
+
+
+def test_grid_steps_report_the_step_the_fmu_refused() -> None:
+    with Plant() as plant:
+        plant.start(PlantParams(), (0.0,) * 6)
+        assert plant.step_grid(0.0, 1_000_000, 3) == (3, None)
+        done, error = plant.step_grid(math.nan, 1_000_000, 4)
+        assert done == 0 and isinstance(error, PlantError)
+        assert "doStep failed at t=0.003000 s" in str(error)
+        assert plant.time_ns == 3_000_000
+        with pytest.raises(ConfigError):
+            plant.step_grid(0.0, 1_000_000, GRID_BATCH + 1)

@@ -118,14 +118,15 @@ def test_summary_frames_equal_logged_frames_and_out_needs_force(
 
 def test_a_run_that_raised_is_marked_failed_in_its_log(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from cosim.virtual.master import VirtualTimeMaster
+    from cosim.plant.fmu_plant import Plant
     from rig.logs.info import log_info
     from rig.logs.reader import read_metadata
 
-    def broken_run(self: VirtualTimeMaster, end_ns: int) -> None:
+    def broken_step(self: Plant, force_n: float, first_ns: int, n: int) -> None:
         raise RuntimeError("the plant broke")
 
-    monkeypatch.setattr(VirtualTimeMaster, "run", broken_run)
+    # the plant, not the master: a compiled class (rig.compiled) takes no patched method
+    monkeypatch.setattr(Plant, "step_grid", broken_step)
     out = tmp_path / "run.mcap"
     with pytest.raises(RuntimeError):
         main(["simulate", "--duration", "1", "--out", str(out)])

@@ -1,0 +1,97 @@
+"""Compile the hot modules with mypyc into build/compiled/<key>/ (rig.compiled says why there).
+
+    .venv/bin/python tools/build_compiled.py [--force]
+
+Run by ``./dev.sh``'s set-up; does nothing when the build of the present sources exists. It
+compiles a snapshot of the sources (copied first, so the key is that of exactly what was
+compiled), moves the finished build into place in one rename, and removes the builds of
+other sources. Needs mypy (the test extra), a C compiler and the Python headers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+from rig import compiled
+
+#: The hot path of an episode (cProfile of a 10 s episode: event loop, stepper, watcher,
+#: delivery, devices, controller, log writer). Left out: rig/bus/node.py, so that every node
+#: class stays a plain Python class (a native base would hide class attributes, such as
+#: ``name`` and ``accepts``, that plain-Python subclasses set, from the compiled code); and
+#: rig/canopen/protocol.py, whose checks of bad values must raise the project's errors
+#: (compiled, a wrong type is refused with a TypeError first) and whose frozen Scaling must
+#: pickle to process workers.
+MODULES = (
+    "cosim/virtual/master.py", "cosim/virtual/bus.py", "cosim/virtual/watch.py",
+    "cosim/plant/stepper.py", "cosim/devices/nodes.py", "cosim/devices/canopen_slave.py",
+    "rig/bus/delivery.py", "rig/control/controller.py", "rig/control/supervision.py",
+    "rig/canopen/supervision.py", "rig/canopen/cia402.py", "rig/logs/writer.py",
+    "rig/logs/foxglove.py",
+)
+GROUP = "dip_rig_compiled"
+
+
+def _snapshot(root: Path, into: Path) -> None:
+    for package in compiled.PACKAGES:
+        for path in (root / package).rglob("*"):
+            if path.is_file() and (path.suffix == ".py" or path.name == "py.typed"):
+                target = into / path.relative_to(root)
+                target.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(path, target)
+    shutil.copyfile(root / "pyproject.toml", into / "pyproject.toml")  # mypy's settings
+
+
+def build(root: Path = compiled.ROOT, *, force: bool = False) -> Path:
+    """The build folder of the present sources, compiled first unless it exists."""
+    key = compiled.source_key(root)
+    target = compiled.build_dir(root, key)
+    if target.is_dir() and not force:
+        return target
+    from mypyc.build import mypycify  # heavy, and only here
+    from setuptools import Distribution
+
+    with tempfile.TemporaryDirectory(prefix="dip-compiled-") as tmp:
+        src, out = Path(tmp) / "src", Path(tmp) / "out"
+        _snapshot(root, src)
+        key = compiled.source_key(src)  # what is compiled, even if a file changed meanwhile
+        target = compiled.build_dir(root, key)
+        cwd = os.getcwd()
+        os.chdir(src)  # mypycify names modules by their paths from here
+        try:
+            extensions = mypycify(list(MODULES), opt_level="3", group_name=GROUP,
+                                  target_dir=str(Path(tmp) / "c"))
+            dist = Distribution({"name": "dip-rig-compiled", "ext_modules": extensions})
+            command = dist.get_command_obj("build_ext")
+            command.build_lib = str(out)
+            command.build_temp = str(Path(tmp) / "obj")
+            dist.run_command("build_ext")
+        finally:
+            os.chdir(cwd)
+        staged = target.with_name(f".{target.name}.{os.getpid()}")
+        staged.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copytree(out, staged)
+        if target.exists():
+            shutil.rmtree(target)
+        os.replace(staged, target)
+    for other in target.parent.iterdir():  # builds of other sources are never used again
+        if other != target:
+            shutil.rmtree(other, ignore_errors=True)
+    return target
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--force", action="store_true", help="rebuild even if the build exists")
+    args = ap.parse_args(argv)
+    folder = build(force=args.force)
+    print(f"compiled hot path: {folder}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
