@@ -75,9 +75,14 @@ def build(root: Path = compiled.ROOT, *, force: bool = False) -> Path:
         staged = target.with_name(f".{target.name}.{os.getpid()}")
         staged.parent.mkdir(parents=True, exist_ok=True)
         shutil.copytree(out, staged)
-        if target.exists():
+        if force and target.exists():
             shutil.rmtree(target)
-        os.replace(staged, target)
+        try:
+            os.replace(staged, target)  # one rename: a half-built folder is never used
+        except OSError:
+            if not target.is_dir():
+                raise
+            shutil.rmtree(staged)  # another build of the same sources got there first
     for other in target.parent.iterdir():  # builds of other sources are never used again
         if other != target:
             shutil.rmtree(other, ignore_errors=True)
