@@ -149,6 +149,18 @@ class Plant:
         for fn in (self._set_real, self._get_real, self._do_step, self._get_bool):
             fn.restype = ctypes.c_int
         self._handle = self._fmu.component
+        self._vr_force = (ctypes.c_uint * 1)(BY_NAME["F"].vr)
+        self._force = (ctypes.c_double * 1)()
+        self._vr_state = (ctypes.c_uint * 6)(*[BY_NAME[n].vr for n in OUTPUT_NAMES])
+        self._state = (ctypes.c_double * 6)()
+        #: step_grid's answers: six states (STATE_FIELDS order) per step, read with
+        #: ``GRID_STATE(grid_states, 48 * k)``, and the at_limit of each step
+        self.grid_states = (ctypes.c_double * (6 * GRID_BATCH))()
+        self.grid_limits = (ctypes.c_int * GRID_BATCH)()
+        # The fast calls take these buffers as plain addresses (c_void_p): a third cheaper a
+        # call than ctypes checking array arguments (the Plant keeps the buffers alive).
+        self._state_at = ctypes.addressof(self._state)
+        self._grid_at = (ctypes.addressof(self.grid_states), ctypes.addressof(self.grid_limits))
         # This project's FMU also exports dipStepState (fmu/src/instance.h): setFloat64(F),
         # doStep and getFloat64(states) in one foreign call; another FMU goes the FMI way.
         try:
@@ -156,7 +168,7 @@ class Plant:
         except AttributeError:
             fast = None
         else:
-            fast.argtypes = [vp, ctypes.c_double, ctypes.c_double, ctypes.c_double, dp]
+            fast.argtypes = [vp, ctypes.c_double, ctypes.c_double, ctypes.c_double, vp]
             fast.restype = ctypes.c_int
         self._step_fast = fast
         # and dipStepGrid: several such steps in one call (the stepper's whole grid steps)
@@ -167,18 +179,10 @@ class Plant:
             except AttributeError:
                 grid = None
             else:
-                ll, ip = ctypes.c_longlong, ctypes.POINTER(ctypes.c_int)
-                grid.argtypes = [vp, ll, ll, ll, ctypes.c_int, ctypes.c_double, dp, ip, dp]
+                ll = ctypes.c_longlong
+                grid.argtypes = [vp, ll, ll, ll, ctypes.c_int, ctypes.c_double, vp, vp, vp]
                 grid.restype = ctypes.c_int
         self._step_grid = grid
-        #: step_grid's answers: six states (STATE_FIELDS order) per step, read with
-        #: ``GRID_STATE(grid_states, 48 * k)``, and the at_limit of each step
-        self.grid_states = (ctypes.c_double * (6 * GRID_BATCH))()
-        self.grid_limits = (ctypes.c_int * GRID_BATCH)()
-        self._vr_force = (ctypes.c_uint * 1)(BY_NAME["F"].vr)
-        self._force = (ctypes.c_double * 1)()
-        self._vr_state = (ctypes.c_uint * 6)(*[BY_NAME[n].vr for n in OUTPUT_NAMES])
-        self._state = (ctypes.c_double * 6)()
         self._stale = False  # the FMU has stepped since _state was read
         self._limit_guard = 0.0  # |x| from which at_limit asks the FMU (set by start)
         self._step_s = self.step_ns * 1e-9
@@ -276,7 +280,7 @@ class Plant:
         if fast is not None:  # _step_both, inlined
             t_s = self._time_ns * 1e-9
             s = self._state
-            if fast(self._handle, t_s, dt_ns * 1e-9, force_n, s) > 1:
+            if fast(self._handle, t_s, dt_ns * 1e-9, force_n, self._state_at) > 1:
                 self._force[0] = math.nan
                 self._stale = True
                 raise PlantError(f"doStep failed at t={t_s:.6f} s: {'; '.join(self._messages)}")
@@ -322,8 +326,9 @@ class Plant:
                 dt_ns = self.step_ns
             return n, None
         time_ns = self._time_ns
-        done = grid(self._handle, time_ns, first_ns, self.step_ns, n, force_n,
-                    self.grid_states, self.grid_limits, self._state)
+        states_at, limits_at = self._grid_at
+        done = grid(self._handle, time_ns, first_ns, self.step_ns, n, force_n, states_at,
+                    limits_at, self._state_at)
         self._time_ns = time_ns + (first_ns + (done - 1) * self.step_ns if done else 0)
         if done == n:
             self._force[0] = force_n
@@ -338,7 +343,7 @@ class Plant:
         """Set the force, step ``dt_ns`` and read the state in one call (dipStepState): the
         FMU sees the same setFloat64 / doStep / getFloat64 as on the FMI path."""
         t_s = self._time_ns * 1e-9
-        status = self._step_fast(self._handle, t_s, dt_ns * 1e-9, force_n, self._state)
+        status = self._step_fast(self._handle, t_s, dt_ns * 1e-9, force_n, self._state_at)
         if status > 1:
             self._force[0] = math.nan  # unknown: the FMI path sends the next one whatever
             self._stale = True

@@ -506,7 +506,8 @@ def _compressor(compression: str, zstd_level: int) -> Any:
     raise ConfigError(f"compression must be 'zstd', 'lz4' or 'none', not {compression!r}")
 
 
-_STATE_ROS1 = STATE_ROS1.pack
+#: a whole /plant/state message record in ROS 1: _MSG_HEAD's fields, then STATE_ROS1's
+_STATE_ROS1_RECORD = struct.Struct("<BQHIQQ" + STATE_ROS1.format.removeprefix("<")).pack
 _PAD: Final = tuple(bytes(8 - n) for n in range(9))
 _U4H = struct.Struct("<4H").unpack
 _pairs_cache: list[str] = []
@@ -675,8 +676,11 @@ class RunLogWriter(McapFileWriter):
         """
         try:
             x, th1, th2, dx, dth1, dth2 = state6
-            if self._state_ros1:
-                body = _STATE_ROS1(x, th1, th2, dx, dth1, dth2, force_n, at_limit)
+            seq = (self._seq_state + 1) & _SEQ_MASK
+            if self._state_ros1:  # head and body in one pack: a fixed-size record
+                rec = _STATE_ROS1_RECORD(OP_MESSAGE, 22 + STATE_ROS1.size, self._ch_state, seq,
+                                         t_ns, t_ns, x, th1, th2, dx, dth1, dth2, force_n,
+                                         at_limit)
             else:
                 total = x + th1 + th2 + dx + dth1 + dth2 + force_n
                 if total - total == 0.0:  # all finite, in one test instead of seven
@@ -684,8 +688,8 @@ class RunLogWriter(McapFileWriter):
                             % (x, th1, th2, dx, dth1, dth2, force_n)).encode()
                 else:
                     body = self._nonfinite_state(state6, force_n, at_limit)
-            seq = (self._seq_state + 1) & _SEQ_MASK
-            rec = _MSG_HEAD(OP_MESSAGE, 22 + len(body), self._ch_state, seq, t_ns, t_ns) + body
+                rec = _MSG_HEAD(OP_MESSAGE, 22 + len(body), self._ch_state, seq, t_ns,
+                                t_ns) + body
         except (TypeError, ValueError, struct.error) as exc:
             raise LogFormatError(
                 f"cannot log plant state t_ns={t_ns!r} state={state6!r} force_n={force_n!r}: "
