@@ -6,7 +6,9 @@ The same ``.py`` files are the one implementation; ``tools/build_compiled.py`` (
 ``<key>`` is :func:`source_key` of the sources it compiled. At the first import of ``rig``,
 :func:`install` computes the key of the sources as they are now and, only if a build with
 that key exists, puts a finder first on ``sys.meta_path`` that loads each module of that build
-from it. Any edit to any ``.py`` under ``rig/`` or ``cosim/`` changes the key, so a build can
+from it (and the build's own C extensions, such as cosim.plant._fmucall, which have no Python
+twin: without the build, their callers take the ctypes way). Any edit to any source under
+``rig/`` or ``cosim/`` changes the key, so a build can
 never run stale: until it is rebuilt, every module runs as plain Python. Built modules never
 sit next to their sources (where an extension module would win at import, stale or not).
 
@@ -43,16 +45,18 @@ from types import ModuleType
 #: Final constants and native classes across modules).
 PACKAGES = ("rig", "cosim")
 ROOT = Path(__file__).resolve().parent.parent  # the source tree holding PACKAGES
+SOURCES = (".py", ".c")  # what the key covers
 PURE_ENV = "DIP_RIG_PURE_PYTHON"
 _SUFFIX = importlib.machinery.EXTENSION_SUFFIXES[0]  # e.g. .cpython-311-x86_64-linux-gnu.so
 
 
 def source_key(root: Path = ROOT) -> str:
-    """Hex SHA-256 over this interpreter's ABI and every ``.py`` file (path and bytes)
-    under ``root``'s PACKAGES: what a compiled build must have been made from."""
+    """Hex SHA-256 over this interpreter's ABI and every source file (``.py``, and ``.c`` of
+    the build's own extensions; path and bytes) under ``root``'s PACKAGES: what a compiled
+    build must have been made from."""
     digest = hashlib.sha256(f"{sys.implementation.cache_tag}\0{_SUFFIX}\0".encode())
     for package in PACKAGES:
-        for path in sorted((root / package).rglob("*.py")):
+        for path in sorted(p for p in (root / package).rglob("*") if p.suffix in SOURCES):
             data = path.read_bytes()
             digest.update(f"\0{path.relative_to(root).as_posix()}\0{len(data)}\0".encode())
             digest.update(data)

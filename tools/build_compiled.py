@@ -33,13 +33,15 @@ MODULES = (
     "rig/canopen/supervision.py", "rig/canopen/cia402.py", "rig/logs/writer.py",
     "rig/logs/foxglove.py",
 )
+#: C extensions of the build (module, source): thin callers with a ctypes fallback.
+EXTENSIONS = (("cosim.plant._fmucall", "cosim/plant/_fmucall.c"),)
 GROUP = "dip_rig_compiled"
 
 
 def _snapshot(root: Path, into: Path) -> None:
     for package in compiled.PACKAGES:
         for path in (root / package).rglob("*"):
-            if path.is_file() and (path.suffix == ".py" or path.name == "py.typed"):
+            if path.is_file() and (path.suffix in compiled.SOURCES or path.name == "py.typed"):
                 target = into / path.relative_to(root)
                 target.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copyfile(path, target)
@@ -53,7 +55,7 @@ def build(root: Path = compiled.ROOT, *, force: bool = False) -> Path:
     if target.is_dir() and not force:
         return target
     from mypyc.build import mypycify  # heavy, and only here
-    from setuptools import Distribution
+    from setuptools import Distribution, Extension
 
     with tempfile.TemporaryDirectory(prefix="dip-compiled-") as tmp:
         src, out = Path(tmp) / "src", Path(tmp) / "out"
@@ -65,6 +67,8 @@ def build(root: Path = compiled.ROOT, *, force: bool = False) -> Path:
         try:
             extensions = mypycify(list(MODULES), opt_level="3", group_name=GROUP,
                                   target_dir=str(Path(tmp) / "c"))
+            extensions += [Extension(name, [source], extra_compile_args=["-O2"])
+                           for name, source in EXTENSIONS]
             dist = Distribution({"name": "dip-rig-compiled", "ext_modules": extensions})
             command = dist.get_command_obj("build_ext")
             command.build_lib = str(out)

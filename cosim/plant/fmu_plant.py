@@ -16,12 +16,14 @@ layers, no allocation. Time is kept as an integer count of nanoseconds.
 from __future__ import annotations
 
 import ctypes
+import importlib
 import math
 import shutil
 import struct
 import weakref
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from functools import partial
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Literal
@@ -34,6 +36,12 @@ from cosim.plant.fmu_build import ensure_fmu
 from cosim.plant.fmu_variables import BY_NAME, OUTPUT_NAMES, START_NAMES
 from rig.errors import ConfigError, PlantError
 from rig.plant_params import PlantParams
+
+_fmucall: Any = None
+try:  # the fast calls without ctypes: an extension of the compiled build (rig.compiled)
+    _fmucall = importlib.import_module("cosim.plant._fmucall")
+except ImportError:
+    pass
 
 DEFAULT_STEP_NS = 1_000_000  # 1 ms communication step
 GRID_BATCH = 64  # most steps of one Plant.step_grid call
@@ -119,7 +127,7 @@ class Plant:
     def _log3(self, env: object, status: int, category: bytes, msg: bytes) -> None:
         self._messages.append(msg.decode(errors="replace"))
 
-    def _bind_fast_path(self) -> None:
+    def _bind_fast_path(self, native: bool = True) -> None:
         # Fresh function pointers (CDLL.__getitem__ does not share fmpy's) with exact argtypes.
         dll, prefix = self._fmu.dll, f"fmi{self.fmi_version}"
         vp, dp, up, sz = ctypes.c_void_p, ctypes.POINTER(ctypes.c_double), \
@@ -170,7 +178,6 @@ class Plant:
         else:
             fast.argtypes = [vp, ctypes.c_double, ctypes.c_double, ctypes.c_double, vp]
             fast.restype = ctypes.c_int
-        self._step_fast = fast
         # and dipStepGrid: several such steps in one call (the stepper's whole grid steps)
         grid: Any = None
         if fast is not None:
@@ -182,6 +189,11 @@ class Plant:
                 ll = ctypes.c_longlong
                 grid.argtypes = [vp, ll, ll, ll, ctypes.c_int, ctypes.c_double, vp, vp, vp]
                 grid.restype = ctypes.c_int
+        if native and _fmucall is not None and grid is not None:
+            # the same two calls, the same arguments, without ctypes' per-call machinery
+            fast = partial(_fmucall.step_state, ctypes.cast(fast, vp).value)
+            grid = partial(_fmucall.step_grid, ctypes.cast(grid, vp).value)
+        self._step_fast = fast
         self._step_grid = grid
         self._stale = False  # the FMU has stepped since _state was read
         self._limit_guard = 0.0  # |x| from which at_limit asks the FMU (set by start)
