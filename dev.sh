@@ -27,7 +27,11 @@ setup() {
     .venv/bin/python -c 'import os, sys, sysconfig
 sys.exit(not os.path.exists(os.path.join(sysconfig.get_paths()["include"], "Python.h")))' \
         || tools/apt-ensure python3-dev
-    .venv/bin/python tools/build_compiled.py
+    if ! .venv/bin/python tools/build_compiled.py >.venv/build-compiled.log 2>&1; then
+        cat .venv/build-compiled.log >&2
+        echo "dev.sh: building the compiled hot path failed (log above)" >&2
+        exit 1
+    fi
     # bytecode for every module now: a real-time run that imports a module for the first time
     # (User-Mode Linux: over hostfs) would otherwise write it mid-loop and stall for ms
     .venv/bin/python -m compileall -q rig cosim tests benchmarks >/dev/null
