@@ -426,6 +426,7 @@ class Plant:
             self._stale = False  # state() keeps answering the last state read
             self.start = self.step = self.at_limit = self._closed  # type: ignore[method-assign]
             self.step_state = self.step_held = self._closed  # type: ignore[method-assign]
+            self.step_grid = self._closed  # type: ignore[method-assign]
         self._remove_unzipped()
 
     def _closed(self, *args: object, **kwargs: object) -> Any:

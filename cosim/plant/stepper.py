@@ -6,6 +6,8 @@ stepped to exactly that instant by a part step, then goes on to the next grid po
 logged, and the observer called, on the grid only, so virtual and real time give the same
 ``/plant/state`` grid and can be compared point by point. With a log, the Foxglove view of the
 pendulum (rig.logs.foxglove: ``/plant/tf``, ``/plant/angles``) follows the same grid at 100 Hz.
+The whole grid steps between two instants go to the FMU in one call (Plant.step_grid: the same
+1 ms steps, up to GRID_BATCH at a time), and their states are then logged and watched in order.
 
 The virtual-time master (cosim.virtual.master)
 calls :meth:`PlantStepper.advance` with virtual time; the

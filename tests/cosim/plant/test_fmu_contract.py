@@ -351,6 +351,8 @@ def test_a_closed_plant_refuses_to_run(fmu_paths: dict[int, Path]) -> None:
             plant.start()
         with pytest.raises(PlantError, match="the plant is closed"):
             plant.at_limit()
+        with pytest.raises(PlantError, match="the plant is closed"):
+            plant.step_grid(0.0, 1_000_000, 2)
         plant.close()  # twice is harmless
 
 
