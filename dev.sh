@@ -22,6 +22,16 @@ setup() {
         rm -f .venv/.stamp-*; touch "$stamp"
     fi
     .venv/bin/dip-rig build-fmu >/dev/null  # fast, and proves the C toolchain works
+    # the compiled hot path (rig.compiled): mypyc into build/compiled/<key>/, once per change
+    # of the sources (about a minute); it needs the interpreter's C headers
+    .venv/bin/python -c 'import os, sys, sysconfig
+sys.exit(not os.path.exists(os.path.join(sysconfig.get_paths()["include"], "Python.h")))' \
+        || tools/apt-ensure python3-dev
+    if ! .venv/bin/python tools/build_compiled.py >.venv/build-compiled.log 2>&1; then
+        cat .venv/build-compiled.log >&2
+        echo "dev.sh: building the compiled hot path failed (log above)" >&2
+        exit 1
+    fi
     # bytecode for every module now: a real-time run that imports a module for the first time
     # (User-Mode Linux: over hostfs) would otherwise write it mid-loop and stall for ms
     .venv/bin/python -m compileall -q rig cosim tests benchmarks >/dev/null

@@ -12,6 +12,8 @@ import random
 from collections import Counter
 from typing import Protocol
 
+from mypy_extensions import mypyc_attr
+
 from cosim.devices import device_od
 from cosim.devices.canopen_slave import CanOpenSlave
 from cosim.sim_config import SimConfig
@@ -55,6 +57,7 @@ class PlantAccess(Protocol):
         """Whether the cart rests against an end stop."""
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # compiled: see rig.compiled
 class _CanOpenDevice(CanOpenSlave):
     """NMT slave behaviour shared by the devices: boot-up, heartbeat, start/stop, resets.
 
@@ -135,11 +138,12 @@ class _CanOpenDevice(CanOpenSlave):
             self.arm_heartbeat(self.port.now_ns())
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # compiled: see rig.compiled
 class SimulatedDrive(_CanOpenDevice):
     """Servo drive + belt: torque in, cart force out; position/velocity from the motor encoder."""
 
     name = "drive"
-    node_id = NodeId.DRIVE
+    node_id = int(NodeId.DRIVE)
     accepts = frozenset({_SYNC, _NMT, _RPDO1, _CONTROLLER_HB, SDO_RX_BASE + NodeId.DRIVE})
     eds_path = DRIVE_EDS_PATH
 
@@ -294,6 +298,7 @@ class SimulatedDrive(_CanOpenDevice):
                 "heartbeat_recoveries": self._hb_watch.recoveries}
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # compiled: see rig.compiled
 class SimulatedEncoder(_CanOpenDevice):
     """A joint encoder: angle and speed in counts, sampled at SYNC.
 
@@ -305,7 +310,7 @@ class SimulatedEncoder(_CanOpenDevice):
 
     def __init__(self, rig: RigConfig, plant: PlantAccess, *, upper: bool,
                  sim: SimConfig | None = None) -> None:
-        self.node_id = NodeId.ENC_UPPER if upper else NodeId.ENC_LOWER
+        self.node_id = int(NodeId.ENC_UPPER if upper else NodeId.ENC_LOWER)
         self.name = "encoder_upper" if upper else "encoder_lower"
         self.accepts = frozenset({_SYNC, _NMT, SDO_RX_BASE + self.node_id})
         super().__init__(rig)

@@ -16,11 +16,14 @@ layers, no allocation. Time is kept as an integer count of nanoseconds.
 from __future__ import annotations
 
 import ctypes
+import importlib
 import math
 import shutil
+import struct
 import weakref
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from functools import partial
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Literal
@@ -34,7 +37,16 @@ from cosim.plant.fmu_variables import BY_NAME, OUTPUT_NAMES, START_NAMES
 from rig.errors import ConfigError, PlantError
 from rig.plant_params import PlantParams
 
+_fmucall: Any = None
+try:  # the fast calls without ctypes: an extension of the compiled build (rig.compiled)
+    _fmucall = importlib.import_module("cosim.plant._fmucall")
+except ImportError:
+    pass
+
 DEFAULT_STEP_NS = 1_000_000  # 1 ms communication step
+GRID_BATCH = 64  # most steps of one Plant.step_grid call
+#: ``GRID_STATE(plant.grid_states, 48 * k)``: the six states after step k of ``step_grid``
+GRID_STATE = struct.Struct("6d").unpack_from
 
 
 @contextmanager
@@ -115,7 +127,7 @@ class Plant:
     def _log3(self, env: object, status: int, category: bytes, msg: bytes) -> None:
         self._messages.append(msg.decode(errors="replace"))
 
-    def _bind_fast_path(self) -> None:
+    def _bind_fast_path(self, native: bool = True) -> None:
         # Fresh function pointers (CDLL.__getitem__ does not share fmpy's) with exact argtypes.
         dll, prefix = self._fmu.dll, f"fmi{self.fmi_version}"
         vp, dp, up, sz = ctypes.c_void_p, ctypes.POINTER(ctypes.c_double), \
@@ -145,6 +157,18 @@ class Plant:
         for fn in (self._set_real, self._get_real, self._do_step, self._get_bool):
             fn.restype = ctypes.c_int
         self._handle = self._fmu.component
+        self._vr_force = (ctypes.c_uint * 1)(BY_NAME["F"].vr)
+        self._force = (ctypes.c_double * 1)()
+        self._vr_state = (ctypes.c_uint * 6)(*[BY_NAME[n].vr for n in OUTPUT_NAMES])
+        self._state = (ctypes.c_double * 6)()
+        #: step_grid's answers: six states (STATE_FIELDS order) per step, read with
+        #: ``GRID_STATE(grid_states, 48 * k)``, and the at_limit of each step
+        self.grid_states = (ctypes.c_double * (6 * GRID_BATCH))()
+        self.grid_limits = (ctypes.c_int * GRID_BATCH)()
+        # The fast calls take these buffers as plain addresses (c_void_p): a third cheaper a
+        # call than ctypes checking array arguments (the Plant keeps the buffers alive).
+        self._state_at = ctypes.addressof(self._state)
+        self._grid_at = (ctypes.addressof(self.grid_states), ctypes.addressof(self.grid_limits))
         # This project's FMU also exports dipStepState (fmu/src/instance.h): setFloat64(F),
         # doStep and getFloat64(states) in one foreign call; another FMU goes the FMI way.
         try:
@@ -152,13 +176,25 @@ class Plant:
         except AttributeError:
             fast = None
         else:
-            fast.argtypes = [vp, ctypes.c_double, ctypes.c_double, ctypes.c_double, dp]
+            fast.argtypes = [vp, ctypes.c_double, ctypes.c_double, ctypes.c_double, vp]
             fast.restype = ctypes.c_int
+        # and dipStepGrid: several such steps in one call (the stepper's whole grid steps)
+        grid: Any = None
+        if fast is not None:
+            try:
+                grid = dll["dipStepGrid"]
+            except AttributeError:
+                grid = None
+            else:
+                ll = ctypes.c_longlong
+                grid.argtypes = [vp, ll, ll, ll, ctypes.c_int, ctypes.c_double, vp, vp, vp]
+                grid.restype = ctypes.c_int
+        if native and _fmucall is not None and grid is not None:
+            # the same two calls, the same arguments, without ctypes' per-call machinery
+            fast = partial(_fmucall.step_state, ctypes.cast(fast, vp).value)
+            grid = partial(_fmucall.step_grid, ctypes.cast(grid, vp).value)
         self._step_fast = fast
-        self._vr_force = (ctypes.c_uint * 1)(BY_NAME["F"].vr)
-        self._force = (ctypes.c_double * 1)()
-        self._vr_state = (ctypes.c_uint * 6)(*[BY_NAME[n].vr for n in OUTPUT_NAMES])
-        self._state = (ctypes.c_double * 6)()
+        self._step_grid = grid
         self._stale = False  # the FMU has stepped since _state was read
         self._limit_guard = 0.0  # |x| from which at_limit asks the FMU (set by start)
         self._step_s = self.step_ns * 1e-9
@@ -256,7 +292,7 @@ class Plant:
         if fast is not None:  # _step_both, inlined
             t_s = self._time_ns * 1e-9
             s = self._state
-            if fast(self._handle, t_s, dt_ns * 1e-9, force_n, s) > 1:
+            if fast(self._handle, t_s, dt_ns * 1e-9, force_n, self._state_at) > 1:
                 self._force[0] = math.nan
                 self._stale = True
                 raise PlantError(f"doStep failed at t={t_s:.6f} s: {'; '.join(self._messages)}")
@@ -279,11 +315,47 @@ class Plant:
         s = self._state
         return (s[0], s[1], s[2], s[3], s[4], s[5])
 
+    def step_grid(self, force_n: float, first_ns: int, n: int) -> tuple[int, PlantError | None]:
+        """``n`` steps (1..GRID_BATCH) holding ``force_n`` (N): the first of ``first_ns``
+        (> 0), then one communication step each; each exactly ``step_state``, in one foreign
+        call where the FMU has dipStepGrid. The states after step k are in ``grid_states``,
+        its at_limit in ``grid_limits[k]``. Returns how many steps were taken, and the
+        PlantError of the one the FMU refused (then fewer than ``n``; the caller raises it
+        once it has used the steps before it); ``step_held``'s caveat holds."""
+        if first_ns <= 0 or not 0 < n <= GRID_BATCH:
+            raise ConfigError(f"grid steps need a positive first step and 1..{GRID_BATCH} "
+                              f"steps, got {first_ns} ns and {n}")
+        grid = self._step_grid
+        if grid is None:  # the FMI way, a step at a time, into the same buffers
+            states, limits = self.grid_states, self.grid_limits
+            dt_ns = first_ns
+            for k in range(n):
+                try:
+                    states[6 * k:6 * k + 6] = list(self.step_state(force_n, dt_ns))
+                except PlantError as exc:
+                    return k, exc
+                limits[k] = self.at_limit()
+                dt_ns = self.step_ns
+            return n, None
+        time_ns = self._time_ns
+        states_at, limits_at = self._grid_at
+        done = grid(self._handle, time_ns, first_ns, self.step_ns, n, force_n, states_at,
+                    limits_at, self._state_at)
+        self._time_ns = time_ns + (first_ns + (done - 1) * self.step_ns if done else 0)
+        if done == n:
+            self._force[0] = force_n
+            self._stale = False
+            return n, None
+        self._force[0] = math.nan  # as _step_both after a refusal
+        self._stale = True
+        return done, PlantError(f"doStep failed at t={self._time_ns * 1e-9:.6f} s: "
+                                f"{'; '.join(self._messages)}")
+
     def _step_both(self, force_n: float, dt_ns: int) -> None:
         """Set the force, step ``dt_ns`` and read the state in one call (dipStepState): the
         FMU sees the same setFloat64 / doStep / getFloat64 as on the FMI path."""
         t_s = self._time_ns * 1e-9
-        status = self._step_fast(self._handle, t_s, dt_ns * 1e-9, force_n, self._state)
+        status = self._step_fast(self._handle, t_s, dt_ns * 1e-9, force_n, self._state_at)
         if status > 1:
             self._force[0] = math.nan  # unknown: the FMI path sends the next one whatever
             self._stale = True
@@ -354,6 +426,7 @@ class Plant:
             self._stale = False  # state() keeps answering the last state read
             self.start = self.step = self.at_limit = self._closed  # type: ignore[method-assign]
             self.step_state = self.step_held = self._closed  # type: ignore[method-assign]
+            self.step_grid = self._closed  # type: ignore[method-assign]
         self._remove_unzipped()
 
     def _closed(self, *args: object, **kwargs: object) -> Any:

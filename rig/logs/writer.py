@@ -40,7 +40,7 @@ from array import array
 from collections.abc import Mapping, Sequence
 from importlib.metadata import PackageNotFoundError, version
 from types import TracebackType
-from typing import IO, Any, Final, Literal
+from typing import IO, Any, Final, Literal, cast
 
 from rig.bus.frames import Frame, TimedFrame
 from rig.errors import ConfigError, LogFormatError
@@ -495,7 +495,8 @@ def _compressor(compression: str, zstd_level: int) -> Any:
     raise ConfigError(f"compression must be 'zstd', 'lz4' or 'none', not {compression!r}")
 
 
-_STATE_ROS1 = STATE_ROS1.pack
+#: a whole /plant/state message record in ROS 1: _MSG_HEAD's fields, then STATE_ROS1's
+_STATE_ROS1_RECORD = struct.Struct("<BQHIQQ" + STATE_ROS1.format.removeprefix("<")).pack
 _PAD: Final = tuple(bytes(8 - n) for n in range(9))
 _U4H = struct.Struct("<4H").unpack
 _pairs_cache: list[str] = []
@@ -664,8 +665,11 @@ class RunLogWriter(McapFileWriter):
         """
         try:
             x, th1, th2, dx, dth1, dth2 = state6
-            if self._state_ros1:
-                body = _STATE_ROS1(x, th1, th2, dx, dth1, dth2, force_n, at_limit)
+            seq = (self._seq_state + 1) & _SEQ_MASK
+            if self._state_ros1:  # head and body in one pack: a fixed-size record
+                rec = _STATE_ROS1_RECORD(OP_MESSAGE, 22 + STATE_ROS1.size, self._ch_state, seq,
+                                         t_ns, t_ns, x, th1, th2, dx, dth1, dth2, force_n,
+                                         at_limit)
             else:
                 total = x + th1 + th2 + dx + dth1 + dth2 + force_n
                 if total - total == 0.0:  # all finite, in one test instead of seven
@@ -673,8 +677,8 @@ class RunLogWriter(McapFileWriter):
                             % (x, th1, th2, dx, dth1, dth2, force_n)).encode()
                 else:
                     body = self._nonfinite_state(state6, force_n, at_limit)
-            seq = (self._seq_state + 1) & _SEQ_MASK
-            rec = _MSG_HEAD(OP_MESSAGE, 22 + len(body), self._ch_state, seq, t_ns, t_ns) + body
+                rec = _MSG_HEAD(OP_MESSAGE, 22 + len(body), self._ch_state, seq, t_ns,
+                                t_ns) + body
         except (TypeError, ValueError, struct.error) as exc:
             raise LogFormatError(
                 f"cannot log plant state t_ns={t_ns!r} state={state6!r} force_n={force_n!r}: "
@@ -758,7 +762,9 @@ class RunLogWriter(McapFileWriter):
 
     def metadata(self, name: str, data: Mapping[str, str]) -> None:
         """Write a metadata record (run configuration, provenance): str keys and values."""
-        bad = [k for k, v in data.items() if not isinstance(k, str) or not isinstance(v, str)]
+        # as objects: the compiled build would refuse a non-str with a TypeError, not this check
+        items = cast(Mapping[object, object], data).items()
+        bad = [k for k, v in items if not isinstance(k, str) or not isinstance(v, str)]
         if not isinstance(name, str) or not name or bad:
             raise ConfigError(
                 f"metadata {name!r} needs a name and str keys and values; not str: {bad}")
