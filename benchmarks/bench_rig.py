@@ -5,7 +5,9 @@
 A 10 s episode (1 ms plant step, 5 ms control period, LQR, 3 degree tilt) with every frame,
 plant state and controller signal logged to MCAP, against stepping the same FMU for the same
 10 s with nothing else (``Plant.step``: setFloat64, doStep, getFloat64, the FMI way; also shown:
-the same loop on ``step_state``, which the rig's stepper calls, one foreign call a step), and the
+the same loop on ``step_state``, one call of the rig's own a step: dipStepState, through the
+compiled build's extension where it is there, else ctypes; the stepper itself takes the grid
+steps between two events in one dipStepGrid call), and the
 episode without a log, to split bus+nodes from logging. With the compiled hot path
 (rig.compiled) in use, the two episode rows are also measured in plain Python (a child
 process with DIP_RIG_PURE_PYTHON=1, same machine, same script run).
@@ -71,7 +73,7 @@ def main() -> None:
           f"held upright: {result.stabilized}")
     rows = [("bare plant loop (Plant.step x 10000)", t_bare * ms, "baseline"),
             ("bare loop, one call a step (step_state)", t_fast * ms,
-             "what the rig's stepper calls"),
+             "the rig's own call (dipStepState)"),
             ("rig episode, every frame logged to MCAP", t_logged * ms,
              f"real-time factor {DURATION_S / t_logged:.0f}x"),
             ("rig episode, no log", t_nolog * ms,
