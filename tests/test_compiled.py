@@ -94,6 +94,8 @@ def _run(tmp_path: Path, name: str, pure: bool) -> tuple[dict[str, object], dict
     summary = json.loads(done.stdout)
     for key in ("wall_time_s", "real_time_factor", "log_path"):
         summary.pop(key, None)
+    if isinstance(summary.get("bringup"), dict):
+        summary["bringup"].pop("wall_time_s", None)  # the wall clock's
     digests: dict[str, hashlib._Hash] = {}
     with out.open("rb") as f:
         for _, channel, message in make_reader(f).iter_messages(log_time_order=False):

@@ -41,7 +41,7 @@ from rig.bus.config import BusOptions, open_bus
 from rig.bus.delay_stage import DelayStage
 from rig.bus.faults import with_faults
 from rig.bus.frames import Frame
-from rig.bus.node import Node
+from rig.bus.node import CONTROL_SIDE_NODES, Node
 from rig.canopen.protocol import (
     CobId,
     NmtCommand,
@@ -49,12 +49,10 @@ from rig.canopen.protocol import (
     NodeId,
     decode_nmt,
 )
-from rig.control.controller import ControllerNode
 from rig.control.supervision import payloads_text
 from rig.logs.run_meta import realtime_fields
 from rig.logs.writer import RunLogWriter
 from rig.realtime.clock import RunClock
-from rig.realtime.control_side import NetworkMaster
 from rig.realtime.priority import enter_realtime
 from rig.realtime.runner import (
     RealTimeRunner,
@@ -242,7 +240,7 @@ def run_drive(run: PlantRunConfig, bus: BusOptions, *, log_path: Path | None = N
             clock = RunClock(epoch_ns, clock_offset_ns)
             side = PlantSide.build(plant, run, log)
             nodes, faults = with_faults(side.nodes, run.rig, inject=inject_faults,
-                                        elsewhere=(ControllerNode.name, NetworkMaster.name))
+                                        elsewhere=CONTROL_SIDE_NODES)
             runner = RealTimeRunner(
                 can_bus, nodes, rig=run.rig, clock=clock, log=log,
                 delay_stage=DelayStage(run.rig) if bus.delay_stage else None,

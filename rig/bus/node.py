@@ -35,6 +35,8 @@ EXTENDED = 1 << 31
 #: The names of the plant side's device nodes (the simulated drive and encoders of
 #: cosim.devices, ``dip-rig drive``'s process), for the controller side that does not run them.
 PLANT_SIDE_NODES = frozenset({"drive", "encoder_lower", "encoder_upper"})
+#: The nodes of the control side (rig.realtime.control_side): the controller and the NMT master.
+CONTROL_SIDE_NODES = frozenset({"controller", "nmt_master"})
 
 
 def frame_key(frame: Frame) -> int:

@@ -200,3 +200,22 @@ def test_each_side_applies_its_share_of_the_faults(fault_sides: tuple[dict[str, 
     assert stop["cause"] in ("SYNC lost", "RPDO1 lost")
     first_silence = min(e["t_ns"] for e in events if e["kind"] == "silence")
     assert stop["t_ns"] - first_silence <= (RIG.rpdo_timeout_periods + 2) * RIG.control_period_ns
+
+
+def test_the_sides_node_names_are_those_their_nodes_have() -> None:
+    """Each side names the other's nodes (a fault spec's node= applies where its node runs)."""
+    from cosim.devices.nodes import SimulatedDrive, SimulatedEncoder
+    from cosim.plant.fmu_plant import Plant
+    from cosim.sim_config import SimConfig
+    from cosim.virtual.master import VirtualTimeMaster
+    from rig.bus.node import CONTROL_SIDE_NODES, PLANT_SIDE_NODES
+    from rig.control.controller import ControllerNode
+    from rig.realtime.control_side import NetworkMaster
+
+    assert {ControllerNode(RIG, CONTROLLER).name, NetworkMaster().name} == CONTROL_SIDE_NODES
+    with Plant() as plant:
+        plant.start()
+        master = VirtualTimeMaster(plant, RIG, SimConfig())
+        devices = {SimulatedDrive(RIG, master).name,
+                   *(SimulatedEncoder(RIG, master, upper=u).name for u in (False, True))}
+    assert devices == PLANT_SIDE_NODES
