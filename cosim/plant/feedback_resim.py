@@ -400,8 +400,11 @@ def resimulate_feedback(path: PathLike, *, plant: Plant | None = None,
         fmu_ok = (sha256(plant.path) == logged_cfg.fmu_sha256 if logged_cfg.fmu_sha256
                   else None)
     # logged frames no simulated one answered, and simulated ones the log lacks, but those
-    # whose SYNC came so late that they could have arrived after the log's end (twice the
-    # longest lag seen, and a period: a stalled process answers late)
+    # whose SYNC came so late that they could have arrived after the feedback's end (twice
+    # the longest lag seen, and a period: a stalled process answers late); the feedback ends
+    # with its last logged frame: a drive side that ended its run answers no later SYNC
+    end = max((tf.rx_ns for tf in frames if tf.frame.can_id in FEEDBACK_IDS
+               and not tf.frame.is_extended), default=end)
     unsent = {cid: logged.skipped[cid] + logged.left(cid) for cid in FEEDBACK_IDS}
     missing = {cid: len(times) for cid, times in unsent.items()}
     firsts = [t for times in unsent.values() for t in times]

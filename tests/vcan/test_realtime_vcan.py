@@ -28,6 +28,7 @@ import can
 import pytest
 from rig_run import CONTROLLER, THETA1_AGREEMENT_DEG, real_vs_virtual_theta1
 
+from cosim.plant.feedback_resim import resimulate_feedback
 from cosim.virtual.episode import EpisodeConfig, run_episode
 from rig.bus.config import BusOptions
 from rig.bus.frames import FOREIGN
@@ -193,6 +194,12 @@ def test_the_controllers_own_log_replays(run: RealtimeRun) -> None:
     """The control side's log alone, as against a real drive: it holds the drive's frames too."""
     check = check_controller(run.side_logs["control"])
     assert check.ok, check.describe()
+    # and its feedback is what the plant model gives for its commands (replay --plant on a
+    # log without plant states: cosim.plant.feedback_resim)
+    report = resimulate_feedback(run.side_logs["control"])
+    assert report.ok, report.describe()
+    assert report.feedback_sets > 0.8 * run.summary["controller"]["sync_cycles"], \
+        report.describe()  # all but the restarts (one a horizon) and the ends
 
 
 def test_the_controller_re_simulates_on_the_real_time_log(run: RealtimeRun) -> None:
