@@ -43,7 +43,9 @@ def _run(channel: str, tmp: Path) -> tuple[dict[str, object], dict[str, object],
         while not ready.exists():
             assert drive.poll() is None, drive.communicate()
             subprocess.run(["sleep", "0.05"], check=True)
-        control = _side("control", *common, "--out", str(tmp / "control.mcap"))
+        # --reenable: a stall of User-Mode Linux's one CPU early in the loop may safe-stop the
+        # drive (the supervision's job); this test is about the bring-up before the loop
+        control = _side("control", *common, "--reenable", "--out", str(tmp / "control.mcap"))
         out, err = control.communicate(timeout=120)
         assert control.returncode == 0, err
         _, drive_err = drive.communicate(timeout=60)

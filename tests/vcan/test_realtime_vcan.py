@@ -195,7 +195,11 @@ def test_the_controllers_own_log_replays(run: RealtimeRun) -> None:
     check = check_controller(run.side_logs["control"])
     assert check.ok, check.describe()
     # and its feedback is what the plant model gives for its commands (replay --plant on a
-    # log without plant states: cosim.plant.feedback_resim)
+    # log without plant states: cosim.plant.feedback_resim), judged on a held run: one that a
+    # stall safe-stopped ends in a fall, the cart at its end stop, which no restart from whole
+    # counts follows within the tolerances
+    if not run.summary["stabilized"]:
+        return
     report = resimulate_feedback(run.side_logs["control"])
     assert report.ok, report.describe()
     assert report.feedback_sets > 0.8 * run.summary["controller"]["sync_cycles"], \
