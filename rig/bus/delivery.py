@@ -42,7 +42,13 @@ class Delivery:
                                     else frame.can_id)
         if not found:
             return False
-        for node in found:
+        self.deliver_to(found, frame, sender, rx_ns)
+        return True
+
+    @staticmethod
+    def deliver_to(receivers: tuple[Node, ...], frame: Frame, sender: str, rx_ns: int) -> None:
+        """Hand ``frame`` to ``receivers`` (from :meth:`receivers`) but ``sender``, as of
+        ``rx_ns``: for a caller that looked them up already."""
+        for node in receivers:
             if node.name != sender:
                 node.deliver(frame, rx_ns)
-        return True

@@ -441,7 +441,7 @@ class RealTimeRunner:
                 "timer_after_ns": self._last_due - rx,
                 "detail": f"frame 0x{frame.can_id:X} stamped "
                           f"{(self._last_due - rx) / 1e6:.3f} ms before the timer it followed"})
-        self._delivery.deliver(frame, sender, rx)
+        self._delivery.deliver_to(receivers, frame, sender, rx)
 
     def _log_out_of_order(self, frame: Frame, rx: int, sender: str, receivers: Sequence[Node],
                           kind: str, fields: dict[str, object]) -> None:

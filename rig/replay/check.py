@@ -197,7 +197,7 @@ def out_of_order(path: PathLike, node_name: str) -> dict[tuple[int, bool, bytes,
     return found
 
 
-def rerun_node(node: Node, frames: Iterable[TimedFrame], path: PathLike = "",
+def resimulate_node(node: Node, frames: Iterable[TimedFrame], path: PathLike = "",
                start_ns: int | None = None, handled: OutOfOrder | None = None) -> tuple[
         CapturePort, list[TimedFrame], int, int, int]:
     """Run ``node`` on ``frames`` (in log order), started at ``start_ns`` (default: when the
@@ -228,7 +228,7 @@ def rerun_node(node: Node, frames: Iterable[TimedFrame], path: PathLike = "",
             started = True
         if tf.sender == name:
             recorded.append(tf)
-        elif delivery.receivers(tf.frame):
+        elif receivers := delivery.receivers(tf.frame):
             until: int | None = tf.rx_ns
             if handled:
                 f = tf.frame
@@ -237,7 +237,7 @@ def rerun_node(node: Node, frames: Iterable[TimedFrame], path: PathLike = "",
                 continue  # its runner never handled it
             port.fire_timers(node, until)
             port.now = tf.rx_ns
-            delivery.deliver(tf.frame, tf.sender, tf.rx_ns)
+            delivery.deliver_to(receivers, tf.frame, tf.sender, tf.rx_ns)
             fed += 1
     if not started:
         raise LogFormatError(f"{os.fspath(path)} holds no frames")
@@ -302,7 +302,7 @@ def check_node(path: PathLike, node: Node, *, wall_clock: bool) -> CheckReport:
     # on its own (after the other side, say), or after a bring-up (a virtual-time run's).
     start = min((tf.tx_ns for tf in frames if tf.sender == node.name), default=None)
     handled = out_of_order(path, node.name) if wall_clock else None
-    port, recorded, fed, last_rx, longest = rerun_node(node, frames, path, start, handled)
+    port, recorded, fed, last_rx, longest = resimulate_node(node, frames, path, start, handled)
     # A wall-clock run's nodes stop when its runner does (the other side's end, say): at the
     # event that stopped it, as its summary says (older logs: the node's own last frame).
     end = (max((tf.tx_ns for tf in recorded), default=last_rx) if wall_clock

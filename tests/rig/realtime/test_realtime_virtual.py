@@ -52,7 +52,7 @@ from rig.plant_params import PlantParams
 from rig.realtime.clock import RunClock
 from rig.realtime.pacing import Pacing
 from rig.realtime.runner import RealTimeRunner, RunnerResult, stop_on_signals
-from rig.replay.check import check_controller, check_node, rerun_node, scaled_gains
+from rig.replay.check import check_controller, check_node, resimulate_node, scaled_gains
 from rig.rig_config import ControllerConfig, RigConfig
 
 DELAY_S = 0.010
@@ -708,7 +708,7 @@ def test_frames_handled_after_a_later_timer_replay_in_the_order_handled(tmp_path
     # in time order alone (the late frames before the timers they followed), it differs
     frames = sorted(read_frames(log_path), key=lambda tf: tf.rx_ns)
     start = min(tf.tx_ns for tf in frames if tf.sender == "counter")
-    port, recorded, *_ = rerun_node(_TickCounter(), frames, log_path, start_ns=start)
+    port, recorded, *_ = resimulate_node(_TickCounter(), frames, log_path, start_ns=start)
     ticks = [tf.frame.data for tf in port.sent if tf.frame.can_id == 0x181]
     logged = [tf.frame.data for tf in recorded if tf.frame.can_id == 0x181]
     n = min(len(ticks), len(logged))
