@@ -122,7 +122,7 @@ class ControllerNode(Node):
             return
         if self._have == _ALL_FEEDBACK:
             self._have = 0
-            self.supervisor.feedback.seen(now_ns)
+            self.supervisor.feedback_seen(now_ns)
             self._command()
 
     def _emcy(self, frame: Frame, now_ns: int) -> None:

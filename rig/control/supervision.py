@@ -3,7 +3,12 @@
 The controller stops the drive (quick stop, zero torque, latched) and reports when
 
 - no complete feedback set came for ``RigConfig.feedback_timeout_periods`` control periods
-  (a sensor is silent, or its frames are malformed, or the drive left NMT Operational);
+  (a sensor is silent, or its frames are malformed, or the drive left NMT Operational),
+  counted in SYNCs sent: the feedback answers SYNC, so what is owed is a set per SYNC. A
+  controller that itself woke late (a stall of its process: no SYNC went out) is owed nothing
+  for that time; measured by its own clock it would stop the drive on its own lateness, with
+  every sensor well. Where the SYNCs are regular (virtual time, a controller on time) the two
+  measures stop at the same tick;
 - an EMCY other than "error reset" (0x0000) arrives from any device;
 - the drive reports a statusword that matches no CiA 402 state (a feedback fault);
 - the drive, once in *Operation enabled*, reports any other state (it stopped on its own);
@@ -29,7 +34,10 @@ class ControllerSupervisor:
 
     def __init__(self, rig: RigConfig, *, reenable: bool = False) -> None:
         self.period_ns = rig.control_period_ns
-        self.feedback = Watchdog(rig.feedback_timeout_periods * rig.control_period_ns)
+        #: watches the feedback on the SYNC count (its "now": the SYNCs sent so far)
+        self.feedback = Watchdog(rig.feedback_timeout_periods)
+        self.syncs = 0
+        self.feedback_ns: int | None = None  # when the last complete set came
         self.reenable = reenable
         self.cause: str | None = None  # set while stopped
         self.was_enabled = False
@@ -49,10 +57,18 @@ class ControllerSupervisor:
         self.stops.append(record)
         return record
 
+    def feedback_seen(self, now_ns: int) -> None:
+        """A complete feedback set came at ``now_ns``."""
+        self.feedback_ns = now_ns
+        self.feedback.seen(self.syncs)
+
     def tick(self, now_ns: int) -> dict[str, object] | None:
-        """Each control period: the stop record if the feedback has just gone missing."""
-        if self.feedback.expired(now_ns):
-            since = self.feedback.lost_since_ns
+        """Each control period, before its SYNC goes out: the stop record if the feedback
+        has just gone missing."""
+        expired = self.feedback.expired(self.syncs)
+        self.syncs += 1
+        if expired:
+            since = self.feedback_ns
             return self.stop("feedback missing", now_ns if since is None else since, now_ns)
         return None
 

@@ -34,12 +34,15 @@ def _run_start(log: PathLike) -> int | None:
 
 def _asc_writer(out: PathLike, start_s: float) -> Any:
     """python-can's ASC writer, its ``date`` and ``Begin Triggerblock`` lines dated
-    ``start_s`` (Unix s) instead of the time of the export."""
+    ``start_s`` (Unix s, to the ms) instead of the time of the export."""
     import can
 
     class RunAscWriter(can.ASCWriter):
         def _format_header_datetime(self, dt: datetime) -> str:
-            return str(super()._format_header_datetime(datetime.fromtimestamp(start_s)))
+            # ASC dates carry three millisecond digits; python-can 4.x writes 38 ms as ".38"
+            # (unpadded), which readers take as 380 ms
+            start = datetime.fromtimestamp(start_s)
+            return start.strftime(self.FORMAT_DATE.format(f"{start.microsecond // 1000:03d}"))
 
     return RunAscWriter(out)
 

@@ -114,20 +114,21 @@ def channel() -> Iterator[str]:
         vcan_down(name)
 
 
-def _simulate(channel: str, out: Path, *faults: str, duration_s: float = DURATION_S
-              ) -> FaultRun:
+def _simulate(channel: str, out: Path, *faults: str, duration_s: float = DURATION_S,
+              options: tuple[str, ...] = ()) -> FaultRun:
     """``dip-rig simulate --realtime --one-process`` with ``faults`` (a process of its own:
     it asks for SCHED_FIFO).
 
     The run goes on after a fall, and its controller enables the drive again after a safe
     stop (``--reenable``): a stall of the guest before the fault may have stopped the rig
     (the supervision's answer to late feedback), and the fault must still find the torque on.
+    ``options``: more of simulate's options.
     """
     log = out / "run.mcap"
     argv = [sys.executable, "-m", "rig.cli", "simulate", "--realtime", "--one-process",
             "--channel", channel, "--lqr", "--duration", str(duration_s), "--seed", "1",
             "--json", "--out", str(log), *(a for f in faults for a in ("--fault", f)),
-            "--fall-angle", "1e6", "--param", "track_limit=1000", "--reenable"]
+            "--fall-angle", "1e6", "--param", "track_limit=1000", "--reenable", *options]
     done = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, timeout=300,
                           check=False)
     assert done.returncode == 0, done.stdout + done.stderr
@@ -255,8 +256,14 @@ def test_controller_silence_takes_the_torque_off(controller_silent: FaultRun) ->
 # --- encoder silence: the controller quick-stops the drive -----------------------------------
 @pytest.fixture(scope="module")
 def encoder_silent(channel: str, tmp_path_factory: pytest.TempPathFactory) -> FaultRun:
+    # The controller's feedback watch is the one judged. In one process a stall of the guest
+    # holds back the SYNCs with the feedback, so the controller is owed nothing for it, but
+    # the drive's RPDO / SYNC watches (3 periods) take the torque off on any stall over 15 ms,
+    # and one just before the fault (17 ms, 20 ms before it, seen in CI) leaves the torque off
+    # when the fault begins: here they allow 100 ms.
     return _simulate(channel, tmp_path_factory.mktemp("silent-encoder"),
-                     f"silence:node=encoder_lower,at={AT_S}")
+                     f"silence:node=encoder_lower,at={AT_S}",
+                     options=("--rpdo-timeout", "20", "--sync-timeout", "20"))
 
 
 def test_encoder_silence_quick_stops_the_drive_within_three_periods(encoder_silent: FaultRun

@@ -28,6 +28,7 @@ from rig.canopen.protocol import (
     encode_encoder_tpdo1,
 )
 from rig.cli.main import main
+from rig.logs.export import _asc_writer
 from rig.logs.can_plugin import s_to_ns
 from rig.logs.reader import read_frames, read_metadata, topics
 from rig.logs.run_meta import start_epoch_ns
@@ -91,6 +92,20 @@ def test_a_virtual_time_export_is_dated_by_the_run_start(
     first_line = candump.read_text().splitlines()[0]
     t = float(first_line.split()[0].strip("()"))
     assert t == pytest.approx((start + frames[0].rx_ns) * 1e-9, abs=1.5e-6)  # us, float
+
+
+@pytest.mark.parametrize("millis", [7, 38, 500])
+def test_the_asc_header_date_has_three_millisecond_digits(tmp_path: Path, millis: int) -> None:
+    # CANoe's ASC dates carry exactly three ms digits; python-can 4.x drops the leading zeros
+    start_s = datetime(2026, 12, 15, 13, 10, 11, millis * 1000).timestamp()
+    out = tmp_path / "run.asc"
+    writer = _asc_writer(out, start_s)
+    writer.on_message_received(can.Message(timestamp=start_s + 0.5, arbitration_id=0x80,
+                                           is_extended_id=False))
+    writer.stop()
+    lines = out.read_text().splitlines()
+    assert lines[0] == f"date Tue Dec 15 13:10:11.{millis:03d} 2026"
+    assert f"Begin Triggerblock Tue Dec 15 13:10:11.{millis:03d} 2026" in lines
 
 
 @pytest.mark.parametrize("suffix", [".log", ".asc"])
