@@ -28,8 +28,8 @@ from rig.canopen.protocol import (
     encode_encoder_tpdo1,
 )
 from rig.cli.main import main
-from rig.logs.export import _asc_writer
 from rig.logs.can_plugin import s_to_ns
+from rig.logs.export import _asc_writer
 from rig.logs.reader import read_frames, read_metadata, topics
 from rig.logs.run_meta import start_epoch_ns
 from rig.logs.writer import RunLogWriter
