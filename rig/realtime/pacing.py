@@ -5,7 +5,8 @@ For the control period (the timer that paces the loop, the controller's ``"sync"
 - *lateness*: when the timer fired, less when it was due (ns; >= 0);
 - *period jitter*: ``|interval - period|`` between consecutive firings, the control-period
   jitter a receiver of the SYNCs sees;
-- *overruns*: firings a whole period or more late, cycles the loop fell behind by.
+- *overruns*: firings a whole period or more late, cycles the loop fell behind by, counted
+  by cause (the runner's: its wait returned late, or it was busy).
 
 For every frame: *rx handling*, from the bus's receive timestamp (the kernel's, on socketcan)
 to the handler that took it, i.e. the receive path's own latency. And *load*: the share of wall
@@ -29,6 +30,7 @@ class Pacing:
         self._late = array("q")
         self._fired = array("q")
         self._rx = array("q")
+        self._causes: dict[str, int] = {}
 
     def fired(self, tag: str, due_ns: int, at_ns: int) -> bool:
         """Record a timer firing at ``at_ns`` that was due at ``due_ns``; whether it was an
@@ -39,6 +41,10 @@ class Pacing:
         self._late.append(late)
         self._fired.append(at_ns)
         return late >= self.period_ns
+
+    def overrun(self, cause: str) -> None:
+        """Count an overrun (``fired`` said so) by its cause (the runner's)."""
+        self._causes[cause] = self._causes.get(cause, 0) + 1
 
     def handled(self, latency_ns: int) -> None:
         self._rx.append(latency_ns)
@@ -57,5 +63,6 @@ class Pacing:
                 "period_jitter": LatencyStats.of(jitter).as_dict(),
                 "lateness": LatencyStats.of(list(self._late)).as_dict(),
                 "overruns": sum(1 for late in self._late if late >= period),  # as fired()
+                "overrun_causes": dict(self._causes),
             })
         return out

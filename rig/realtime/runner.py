@@ -84,6 +84,7 @@ HOUSEKEEPING_NS = NS  # flush the log (bounds a SIGKILL's loss), re-measure the 
 _HOUSEKEEPING_ROOM_NS = 2_000_000  # ... only when the next event is at least this far away
 _MATCH_WINDOW = 8  # an echo may skip this many frames of its ID that the bus lost
 _MAX_PENDING = 1024  # a bus that never echoes: stop waiting for echoes beyond this
+_SPANS_KEPT = 64  # waits and housekeeping remembered: a stall's whole lateness, and more
 
 #: Called with the wall-clock run time whenever the bus had nothing to deliver; a returned
 #: string stops the run.
@@ -184,6 +185,9 @@ class RealTimeRunner:
         self.pacing = Pacing(period_tag, rig.control_period_ns)
         self.event_ns = 0  # run time of the event being handled
         self._last_due = -1  # due time of the last timer fired, ns (handled_late)
+        # the loop's last waits and housekeeping, (begin, end, kind): where a late timer's
+        # time went (_overrun)
+        self._spans: deque[tuple[int, int, str]] = deque(maxlen=_SPANS_KEPT)
         self.clock_ns = 0  # the run clock as last read, ns
         self._nodes = list(nodes)
         for node in self._nodes:
@@ -273,12 +277,8 @@ class RealTimeRunner:
                     if due is None or self._stop is not None:
                         break
                     _, _, node, tag = heapq.heappop(timers)
-                    if self.pacing.fired(tag, due, now) and self.events is not None:
-                        # a missed deadline says so in the log
-                        self.events.event(due, "runner", "overrun", {
-                            "timer": tag, "late_ms": (now - due) / 1e6,
-                            "detail": f"{tag} timer {(now - due) / 1e6:.2f} ms late",
-                            "periods": (now - due) / self.pacing.period_ns})
+                    if self.pacing.fired(tag, due, now):
+                        self._overrun(tag, due, now)
                     self.event_ns = self._last_due = due
                     node.on_timer(tag, due)  # the due time: periodic timers keep their grid
                     worked = True
@@ -300,14 +300,17 @@ class RealTimeRunner:
                 # period may never leave the room)
                 if now >= next_housekeeping and (wake - now >= _HOUSEKEEPING_ROOM_NS
                                                  or now >= next_housekeeping + HOUSEKEEPING_NS):
+                    begun = now
                     self._housekeeping()
                     next_housekeeping = now + HOUSEKEEPING_NS
                     now = self.clock_ns = clock.now_ns()
+                    self._spans.append((begun, now, "housekeeping"))
                 # one wait per wake-up, then every frame that is there: a frame's own time is
                 # its kernel receive time, so the clock is read once for all of them
                 ready = io.wait(max(wake - now, 0) * 1e-9)
                 after = self.clock_ns = clock.now_ns()
                 idle += after - now
+                self._spans.append((now, after, "wait"))
                 woke_idle = not ready
                 if ready:
                     if stage is None:  # handled at the top, in time order with due timers
@@ -359,6 +362,33 @@ class RealTimeRunner:
         if end_ns is not None and end_ns < wake:
             wake = end_ns
         return wake
+
+    def _overrun(self, tag: str, due: int, now: int) -> None:
+        """A timer fired a period or more late: counted by cause, and an event in the log.
+
+        The cause is where the time between its due time and now went. A wait never runs
+        past the next timer, so time in a wait after it fell due is the system's: it did not
+        run the process when the wait ended (``waited_ms``, cause ``woke late``). The rest is
+        the process's own work (``busy_ms``, cause ``busy`` when it is the larger part:
+        handlers, logging, ``housekeeping_ms`` of it the log flush and clock check)."""
+        late = now - due
+        spent = {"wait": 0, "housekeeping": 0}
+        for begin, end, kind in reversed(self._spans):
+            if end <= due:
+                break
+            spent[kind] += min(end, now) - max(begin, due)
+        waited = spent["wait"]
+        cause = "woke late" if 2 * waited >= late else "busy"
+        self.pacing.overrun(cause)
+        if self.events is not None:
+            self.events.event(due, "runner", "overrun", {
+                "timer": tag, "late_ms": late / 1e6,
+                "detail": f"{tag} timer {late / 1e6:.2f} ms late ({cause}: "
+                          f"{waited / 1e6:.2f} ms in a wait, {(late - waited) / 1e6:.2f} ms "
+                          f"of work)",
+                "periods": late / self.pacing.period_ns, "cause": cause,
+                "waited_ms": waited / 1e6, "busy_ms": (late - waited) / 1e6,
+                "housekeeping_ms": spent["housekeeping"] / 1e6})
 
     def _stopped_by(self, reason: str | None) -> None:
         if reason is not None:

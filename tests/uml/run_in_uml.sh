@@ -89,28 +89,44 @@ trap cleanup EXIT
 trap 'exit 130' INT
 trap 'exit 143' TERM
 
-# Job control puts linux.uml and its helper processes in a process group of their own, so the
-# watchdog (and cleanup) can kill all of them at once.
+# setsid puts linux.uml and its helper processes in a session (and process group) of their
+# own, so the watchdog (and cleanup) can kill all of them at once.
 # The guest runs the rig in real time on one CPU: a host busy with other work starved it into
 # 100+ ms stalls (the pendulum fell), so it gets the CPU first. Only root may raise priority.
 # DIP_RIG_UML_PRIORITY: nice (the default, nice -15), rt (SCHED_RR 10: measured far worse,
 # loop delays of 0.5-1 s: the guest's ptrace round trips starve under a real-time policy),
-# none.
+# none. Where the kernel groups processes by session for the scheduler (autogroup, on by
+# default in Debian's), a nice value counts only inside the session: two CPU-bound processes
+# of another session got the CPU half the time, and the rig's loop woke 8-14 ms late, 4 runs
+# of 4 stopped. So the guest's session gets the same nice value as a group.
 priority=()
+group_nice=
 if ((EUID == 0)); then
     case ${DIP_RIG_UML_PRIORITY:-nice} in
         rt) priority=(chrt --rr 10) ;;
-        nice) priority=(nice -n -15) ;;
+        nice) priority=(nice -n -15); group_nice=-15 ;;
         none) ;;
     esac
 fi
-set -m
 t0=$EPOCHREALTIME
-LD_PRELOAD=$preload "${priority[@]}" "$uml" mem=1024M root=/dev/root rootfstype=hostfs rootflags=/ rw \
-    init="$here/guest.sh" con=null con0=fd:0,fd:1 \
+LD_PRELOAD=$preload setsid "${priority[@]}" "$uml" mem=1024M root=/dev/root rootfstype=hostfs \
+    rootflags=/ rw init="$here/guest.sh" con=null con0=fd:0,fd:1 \
     uml_dir="$job_dir" umid=dip-rig DIP_RIG_UML_JOB="$job_dir" \
     </dev/null >"$job_dir/console.log" 2>&1 &
 uml_pid=$!
+if [[ -n $group_nice && -e /proc/$uml_pid/autogroup ]]; then
+    # once setsid has made the session (before that the file is the caller's session's)
+    for _ in {1..200}; do
+        read -r -a stat 2>/dev/null <"/proc/$uml_pid/stat" || break
+        [[ ${stat[5]} == "$uml_pid" ]] && break
+        sleep 0.005
+    done
+    if [[ ${stat[5]:-} != "$uml_pid" ]] \
+            || ! echo "$group_nice" 2>/dev/null >"/proc/$uml_pid/autogroup"; then
+        echo "run_in_uml.sh: could not set the guest session's nice value" >&2
+    fi
+fi
+set -m  # the watchdog in a process group of its own, for cleanup
 (sleep "$timeout_s" && touch "$job_dir/timed_out" && kill -KILL -- "-$uml_pid") \
     >/dev/null 2>&1 &
 watchdog=$!

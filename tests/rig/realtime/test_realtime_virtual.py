@@ -13,6 +13,7 @@ import signal
 import statistics
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import replace
 from itertools import pairwise
@@ -610,8 +611,61 @@ def test_an_overrun_is_an_event_in_the_log(tmp_path: Path) -> None:
     events = [m for _, m in read_topic(log_path, "/events") if m["kind"] == "overrun"]
     assert len(events) == result.pacing["overruns"]
     assert all(e["source"] == "runner" and e["late_ms"] >= 5.0 for e in events)
+    # the handler's 12 ms: the loop was working when the timer fell due
+    assert events[0]["cause"] == "busy" and events[0]["busy_ms"] >= 5.0, events[0]
+    assert result.pacing["overrun_causes"] == dict(Counter(e["cause"] for e in events))
     lines = [m["message"] for _, m in read_topic(log_path, "/log")]
     assert any("overrun" in line and "ms late" in line for line in lines)
+
+
+class _OversleepingBus(can.BusABC):
+    """python-can's virtual bus whose third wait that times out returns 12 ms after its
+    timeout: a system that runs the process late once."""
+
+    def __init__(self, channel: str) -> None:
+        self._inner = can.Bus(interface="virtual", channel=channel, receive_own_messages=True)
+        self.timeouts = 0
+        super().__init__(channel=channel)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        msg = self._inner.recv(timeout)
+        if msg is None and timeout:
+            self.timeouts += 1
+            if self.timeouts == 3:
+                time.sleep(0.012)
+        return msg, False
+
+    def shutdown(self) -> None:
+        self._inner.shutdown()
+        super().shutdown()
+
+
+class _Ticker(Node):
+    name = "ticker"
+    accepts = frozenset()
+
+    def start(self, now_ns: int) -> None:
+        self.port.arm_timer(now_ns + 5 * MS, "sync")
+
+    def on_timer(self, tag: str, now_ns: int) -> None:
+        self.port.arm_timer(now_ns + 5 * MS, "sync")
+
+
+@pytest.mark.realtime
+def test_an_overrun_after_a_late_wake_up_is_put_on_the_system(tmp_path: Path) -> None:
+    log_path = tmp_path / "overrun.mcap"
+    with _OversleepingBus(f"late{os.getpid()}") as can_bus, RunLogWriter(log_path) as log:
+        clock = RunClock()
+        runner = RealTimeRunner(can_bus, [_Ticker()], rig=RigConfig(), clock=clock,
+                                log=log, period_tag="sync")
+        result = runner.run(clock.now_ns() + 60 * MS)
+    events = [m for _, m in read_topic(log_path, "/events") if m["kind"] == "overrun"]
+    assert events and events[0]["cause"] == "woke late", events
+    assert events[0]["waited_ms"] >= 7.0 > events[0]["busy_ms"], events[0]
+    assert result.pacing["overrun_causes"]["woke late"] >= 1
 
 
 class _LaggingBus(can.BusABC):
