@@ -246,7 +246,7 @@ def run_drive(run: PlantRunConfig, bus: BusOptions, *, log_path: Path | None = N
                 delay_stage=DelayStage(run.rig) if bus.delay_stage else None,
                 tick=side.access.tick, remote="the controller",
                 startup_timeout_ns=seconds_to_ns(startup_timeout_s, "startup timeout"),
-                os_realtime=granted)
+                os_realtime=granted, period_tag="watchdog")  # the drive's, every period
             side.wire(runner)
             if log is not None:
                 log.metadata("config", config_record(

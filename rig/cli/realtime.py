@@ -139,7 +139,7 @@ def _pacing_line(runner: dict[str, Any]) -> str:
         j, late = p["period_jitter"], p["lateness"]
         by = p.get("overrun_causes") or {}
         causes = f" ({', '.join(f'{n} {c}' for c, n in sorted(by.items()))})" if by else ""
-        text = (f"control period jitter p50 {j['median_s'] * 1e3:.3f} ms, p99 "
+        text = (f"{p.get('timer', 'sync')} period jitter p50 {j['median_s'] * 1e3:.3f} ms, p99 "
                 f"{j['p99_s'] * 1e3:.3f} ms, max {j['max_s'] * 1e3:.3f} ms; lateness p99 "
                 f"{late['p99_s'] * 1e3:.3f} ms; {p['overruns']} overruns{causes}; " + text)
     return text

@@ -1,6 +1,7 @@
 """What real-time pacing achieved, measured while it runs: jitter, lateness, overruns, load.
 
-For the control period (the timer that paces the loop, the controller's ``"sync"``):
+For the control period (the timer that paces the loop: the controller's ``"sync"``, the drive's
+supervision ``"watchdog"``, named in the summary as ``timer``):
 
 - *lateness*: when the timer fired, less when it was due (ns; >= 0);
 - *period jitter*: ``|interval - period|`` between consecutive firings, the control-period
@@ -58,6 +59,7 @@ class Pacing:
             fired, period = self._fired, self.period_ns
             jitter = [abs(b - a - period) for a, b in pairwise(fired)]
             out.update({
+                "timer": self.period_tag,
                 "control_period_s": period * 1e-9,
                 "cycles": len(fired),
                 "period_jitter": LatencyStats.of(jitter).as_dict(),
