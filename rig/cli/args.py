@@ -169,10 +169,14 @@ def refuse_existing(*paths: Path | None, force: bool) -> None:
             raise ConfigError(f"{path} exists; give --force to overwrite it")
 
 
-def add_rt_priority_argument(p: Any) -> None:
-    """``--rt-priority``: what a real-time side asks of the OS (rig.realtime.priority)."""
-    from rig.realtime.priority import DEFAULT_PRIORITY
+def add_rt_priority_argument(p: Any, side: str = "control") -> None:
+    """``--rt-priority``: what a real-time side asks of the OS (rig.realtime.priority); the
+    drive side's default is one above the control side's."""
+    from rig.realtime.priority import DEFAULT_PRIORITY, drive_priority
 
-    p.add_argument("--rt-priority", type=int, default=DEFAULT_PRIORITY, metavar="N",
+    default = drive_priority(DEFAULT_PRIORITY) if side == "drive" else DEFAULT_PRIORITY
+    more = (" (one above the control side's: it stands for hardware)" if side == "drive" else
+            "; with two processes the drive side gets N+1" if side == "both" else "")
+    p.add_argument("--rt-priority", type=int, default=default, metavar="N",
                    help=f"ask for SCHED_FIFO priority N (1-99) and locked memory for the run "
-                        f"(granted to root; default {DEFAULT_PRIORITY}; 0: an ordinary process)")
+                        f"(granted to root; default {default}{more}; 0: an ordinary process)")

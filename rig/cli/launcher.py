@@ -33,7 +33,7 @@ from rig.errors import ConfigError, LogFormatError, RigError
 from rig.logs.reader import read_frames, read_metadata
 from rig.plant_params import PlantParams
 from rig.realtime.clock import realtime_offset_ns
-from rig.realtime.priority import DEFAULT_PRIORITY
+from rig.realtime.priority import DEFAULT_PRIORITY, drive_priority
 from rig.rig_config import NS, RigConfig
 
 if TYPE_CHECKING:
@@ -128,7 +128,7 @@ def _clock_argv(clock: tuple[int, int]) -> list[str]:
 
 def drive_argv(cfg: EpisodeConfig, bus: BusOptions, *, log: Path, clock: tuple[int, int],
                ready_file: Path, startup_timeout_s: float,
-               rt_priority: int = DEFAULT_PRIORITY) -> list[str]:
+               rt_priority: int = drive_priority(DEFAULT_PRIORITY)) -> list[str]:
     return ["drive", *rig_argv(cfg.rig), *sim_argv(cfg.sim), *plant_argv(cfg.params),
             *bus_argv(bus),
             "--duration", repr(cfg.duration_s), "--theta1", repr(cfg.theta1_deg),
@@ -307,7 +307,8 @@ def run_realtime_processes(cfg: EpisodeConfig, bus: BusOptions, out: Path, *,
                            rt_priority: int = DEFAULT_PRIORITY,
                            bringup: bool = True) -> RealtimeRun:
     """Run ``cfg`` on ``bus`` as two processes; merge their logs into ``out``. The sides ask
-    for SCHED_FIFO ``rt_priority`` and locked memory (0: ordinary processes); ``bringup``:
+    for SCHED_FIFO and locked memory, the control side ``rt_priority``, the drive side one
+    above (rig.realtime.priority.drive_priority; 0: ordinary processes); ``bringup``:
     the control side brings the devices up over SDO first."""
     from rig.logs.loop_delay import measure_loop_delays
     from rig.logs.merge import merge_logs
@@ -327,7 +328,8 @@ def run_realtime_processes(cfg: EpisodeConfig, bus: BusOptions, out: Path, *,
     # one run clock for both sides, and one conversion of bus timestamps onto it
     clock = (time.monotonic_ns(), realtime_offset_ns())
     argvs = {"drive": drive_argv(cfg, bus, log=logs["drive"], clock=clock, ready_file=ready,
-                                 startup_timeout_s=startup_timeout_s, rt_priority=rt_priority),
+                                 startup_timeout_s=startup_timeout_s,
+                                 rt_priority=drive_priority(rt_priority)),
              "control": control_argv(cfg, bus, log=logs["control"], clock=clock,
                                      startup_timeout_s=startup_timeout_s,
                                      rt_priority=rt_priority, bringup=bringup)}

@@ -52,7 +52,7 @@ def _side_arguments(p: argparse.ArgumentParser, side: str) -> None:
     g.add_argument("--wait", type=float, default=30.0, metavar="SECONDS",
                    help="how long to wait for the other side to appear (default 30)")
     g.add_argument("--json", action="store_true", help="print a JSON summary")
-    add_rt_priority_argument(g)
+    add_rt_priority_argument(g, side)
     add_injection_argument(g)
 
 

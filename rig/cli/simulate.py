@@ -51,7 +51,7 @@ def add_parsers(sub: Any) -> None:
                         "SDO configuration of the drive and encoders, logged with the run): "
                         "the devices run on their defaults, which are what it writes; the "
                         "loop then starts at t = 0 (with --one-process there is none)")
-    add_rt_priority_argument(p)
+    add_rt_priority_argument(p, "both")
     p.add_argument("--wait", type=float, default=60.0, metavar="SECONDS",
                    help="with --realtime: how long a side may take to start")
     from rig.bus.config import add_bus_arguments

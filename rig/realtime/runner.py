@@ -112,6 +112,9 @@ class RunnerResult:
     pacing: dict[str, object]
     clock_offset_drift_ns: int
     os_realtime: dict[str, str]  # what rig.realtime.priority granted the process
+    #: other Python threads alive when the loop began: each may hold the interpreter for up
+    #: to its switch interval (5 ms) whenever it runs
+    other_threads: list[str]
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -188,6 +191,7 @@ class RealTimeRunner:
         # the loop's last waits and housekeeping, (begin, end, kind): where a late timer's
         # time went (_overrun)
         self._spans: deque[tuple[int, int, str]] = deque(maxlen=_SPANS_KEPT)
+        self._other_threads: list[str] = []
         self.clock_ns = 0  # the run clock as last read, ns
         self._nodes = list(nodes)
         for node in self._nodes:
@@ -245,6 +249,8 @@ class RealTimeRunner:
         # What exists now lives through the run: keep it out of the collector's way (a full
         # collection over the imported world stalls the loop by milliseconds).
         gc.freeze()
+        self._other_threads = [t.name for t in threading.enumerate()
+                               if t is not threading.current_thread()]
         now = self._started = self.event_ns = self.clock_ns = clock.now_ns()
         for node in self._nodes:
             node.start(now)
@@ -349,7 +355,8 @@ class RealTimeRunner:
             foreign=self.foreign,
             error_frames=self.error_frames, bus_busy_ns=self.bus_busy_ns,
             pacing=self.pacing.summary(wall, wall - idle),
-            clock_offset_drift_ns=clock.offset_drift_ns, os_realtime=self._granted)
+            clock_offset_drift_ns=clock.offset_drift_ns, os_realtime=self._granted,
+            other_threads=self._other_threads)
 
     def _wake(self, now: int, end_ns: int | None) -> int:
         wake = now + MAX_IDLE_NS
