@@ -1,4 +1,5 @@
-"""Shared timing helper for the benchmark scripts: best of N wall-clock runs."""
+"""Shared timing helpers for the benchmark scripts: best of N wall-clock runs, alone or in
+interleaved rounds."""
 
 from __future__ import annotations
 
@@ -13,6 +14,20 @@ def best_of(fn: Callable[[], object], repeats: int = 5) -> float:
         start = time.perf_counter()
         fn()
         best = min(best, time.perf_counter() - start)
+    return best
+
+
+def best_of_rounds(fns: dict[str, Callable[[], object]], rounds: int = 7) -> dict[str, float]:
+    """Minimum wall time of each of ``fns`` over ``rounds`` rounds, each round calling every
+    one once, s. A machine whose load drifts (another process, a shared core) slows all of
+    them in the same rounds, so their ratios stay put where one after another they did not
+    (a bare loop measured 35-51 ms in three script runs)."""
+    best = dict.fromkeys(fns, float("inf"))
+    for _ in range(rounds):
+        for name, fn in fns.items():
+            start = time.perf_counter()
+            fn()
+            best[name] = min(best[name], time.perf_counter() - start)
     return best
 
 

@@ -10,7 +10,8 @@ compiled build's extension where it is there, else ctypes; the stepper itself ta
 steps between two events in one dipStepGrid call), and the
 episode without a log, to split bus+nodes from logging. With the compiled hot path
 (rig.compiled) in use, the two episode rows are also measured in plain Python (a child
-process with DIP_RIG_PURE_PYTHON=1, same machine, same script run).
+process with DIP_RIG_PURE_PYTHON=1, same machine, same script run). Each row is the best of
+seven rounds that run every row once, so a load that drifts slows them alike.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from _timing import best_of, table
+from _timing import best_of_rounds, table
 
 from cosim.plant.fmu_plant import Plant
 from cosim.virtual.episode import EpisodeConfig, run_episode
@@ -57,14 +58,15 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "bench.mcap"
         result = run_episode(cfg, plant=plant, log_path=log)
-        t_logged = best_of(lambda: run_episode(cfg, plant=plant, log_path=log,
-                                               measure_delay=False))
-        t_nolog = best_of(lambda: run_episode(cfg, plant=plant))
+        episodes = {"logged": lambda: run_episode(cfg, plant=plant, log_path=log,
+                                                  measure_delay=False),
+                    "no log": lambda: run_episode(cfg, plant=plant)}
         if "--episodes-only" in sys.argv:  # the plain-Python child of the run below
-            print(json.dumps([t_logged, t_nolog]))
+            t = best_of_rounds(episodes)
+            print(json.dumps([t["logged"], t["no log"]]))
             return
-        t_bare = best_of(bare)
-        t_fast = best_of(bare_fast)
+        t = best_of_rounds({**episodes, "bare": bare, "fast": bare_fast})
+        t_logged, t_nolog, t_bare, t_fast = t["logged"], t["no log"], t["bare"], t["fast"]
         size = log.stat().st_size
     pure = _plain_python_episodes() if compiled.active() else None
     ms = 1e3

@@ -68,6 +68,9 @@ class _Port:
     def now_ns(self) -> int:
         return self._master.now
 
+    def timer_late_ns(self) -> int:
+        return 0  # virtual time fires every timer at its due time
+
     def record(self, topic: str, values: Mapping[str, float]) -> None:
         if self._master.log is not None:
             self._master.log.signals(topic, self._master.now, values)

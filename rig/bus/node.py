@@ -56,6 +56,11 @@ class NodePort(Protocol):
     def now_ns(self) -> int:
         """Current time on the run's clock, ns."""
 
+    def timer_late_ns(self) -> int:
+        """How much later than its due time the timer being handled fired, ns: 0 in virtual
+        time; in real time what the process's waking late cost (a periodic producer skips
+        the cycles it missed rather than sending them all at once)."""
+
     def record(self, topic: str, values: Mapping[str, float]) -> None:
         """Log decoded signals under ``topic`` at the current time."""
 
@@ -153,6 +158,9 @@ class _HookedPort:
 
     def now_ns(self) -> int:
         return self._inner.now_ns()
+
+    def timer_late_ns(self) -> int:
+        return self._inner.timer_late_ns()
 
     def record(self, topic: str, values: Mapping[str, float]) -> None:
         self._inner.record(topic, values)

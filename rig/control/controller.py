@@ -73,6 +73,7 @@ class ControllerNode(Node):
         self._have = 0
         self._controlword = 0
         self.cycles = 0
+        self.syncs_skipped = 0  # SYNC cycles missed by waking late (real time only)
         self.commands = 0
         self.saturated = 0
         self.supervisor = ControllerSupervisor(rig, reenable=controller.reenable)
@@ -95,7 +96,14 @@ class ControllerNode(Node):
             if stop is not None:
                 self._stopped(stop)
             port.send(_SYNC)
-            port.arm_timer(now_ns + self.rig.control_period_ns, "sync")
+            # A SYNC producer that woke late sends one SYNC, then goes on at the next grid
+            # point after the time it woke: the cycles it missed are skipped, not sent all at
+            # once (a burst samples every sensor at one instant, and each SYNC in it would be
+            # owed an answer that cannot have come yet).
+            period = self.rig.control_period_ns
+            missed = port.timer_late_ns() // period
+            self.syncs_skipped += missed
+            port.arm_timer(now_ns + (missed + 1) * period, "sync")
         elif tag == "heartbeat":
             port.send(Frame(int(CobId.CONTROLLER_HEARTBEAT),
                             encode_heartbeat(NmtState.OPERATIONAL)))
@@ -213,7 +221,8 @@ class ControllerNode(Node):
         """Called after each RPDO1 with the force (N) it commands (0 before enabling)."""
 
     def summary(self) -> dict[str, object]:
-        return {"sync_cycles": self.cycles, "commands": self.commands,
+        return {"sync_cycles": self.cycles, "syncs_skipped": self.syncs_skipped,
+                "commands": self.commands,
                 "saturated_commands": self.saturated, "rejected": dict(self.rejected),
                 "emcy_received": dict(self.emcy_received),
                 "safe_stops": list(self.supervisor.stops)}

@@ -148,6 +148,9 @@ class _Port:
     def now_ns(self) -> int:
         return self._runner.clock.now_ns()
 
+    def timer_late_ns(self) -> int:
+        return self._runner.timer_late_ns
+
     def record(self, topic: str, values: Mapping[str, float]) -> None:
         log = self._runner.log
         if log is not None:  # at the time of the event being handled
@@ -192,6 +195,8 @@ class RealTimeRunner:
         # time went (_overrun)
         self._spans: deque[tuple[int, int, str]] = deque(maxlen=_SPANS_KEPT)
         self._other_threads: list[str] = []
+        #: how late the timer being handled fired (NodePort.timer_late_ns), ns
+        self.timer_late_ns = 0
         self.clock_ns = 0  # the run clock as last read, ns
         self._nodes = list(nodes)
         for node in self._nodes:
@@ -286,7 +291,9 @@ class RealTimeRunner:
                     if self.pacing.fired(tag, due, now):
                         self._overrun(tag, due, now)
                     self.event_ns = self._last_due = due
+                    self.timer_late_ns = now - due  # logged with an overrun: replays
                     node.on_timer(tag, due)  # the due time: periodic timers keep their grid
+                    self.timer_late_ns = 0
                     worked = True
                 while early and self._stop is None:  # taken with the timers, due after them
                     rx, frame = early.popleft()
@@ -393,7 +400,7 @@ class RealTimeRunner:
                 "detail": f"{tag} timer {late / 1e6:.2f} ms late ({cause}: "
                           f"{waited / 1e6:.2f} ms in a wait, {(late - waited) / 1e6:.2f} ms "
                           f"of work)",
-                "periods": late / self.pacing.period_ns, "cause": cause,
+                "periods": late / self.pacing.period_ns, "late_ns": late, "cause": cause,
                 "waited_ms": waited / 1e6, "busy_ms": (late - waited) / 1e6,
                 "housekeeping_ms": spent["housekeeping"] / 1e6})
 

@@ -56,6 +56,9 @@ class CapturePort:
         self.sent: list[TimedFrame] = []
         self._timers: list[tuple[int, int, str]] = []
         self._seq = 0
+        #: (tag, due ns) -> how late the runner fired that timer (its overrun events)
+        self.late: Mapping[tuple[str, int], int] = {}
+        self._late_now = 0
 
     def send(self, frame: Frame) -> None:
         self.sent.append(TimedFrame(frame, self.now, self.now, self.sender))
@@ -70,6 +73,9 @@ class CapturePort:
     def now_ns(self) -> int:
         return self.now
 
+    def timer_late_ns(self) -> int:
+        return self._late_now
+
     def record(self, topic: str, values: Mapping[str, float]) -> None:
         """Signals are not compared: the frames carry what the node decided."""
 
@@ -82,7 +88,9 @@ class CapturePort:
         while timers and timers[0][0] <= until_ns:
             at, _, tag = heapq.heappop(timers)
             self.now = at
+            self._late_now = self.late.get((tag, at), 0)
             node.on_timer(tag, at)
+            self._late_now = 0
 
 
 def _canonical(tf: TimedFrame) -> tuple[int, int, bool, bool, bytes]:
@@ -197,16 +205,29 @@ def out_of_order(path: PathLike, node_name: str) -> dict[tuple[int, bool, bytes,
     return found
 
 
+def late_timers(path: PathLike) -> dict[tuple[str, int], int]:
+    """(timer tag, due ns) -> how late a real-time runner fired it (ns), from its ``overrun``
+    events: what NodePort.timer_late_ns told the node then."""
+    if TOPIC_EVENTS not in channels(path):
+        return {}
+    return {(str(ev["timer"]), t_ns): int(ev["late_ns"]) for t_ns, ev in
+            read_topic(path, TOPIC_EVENTS)
+            if ev.get("kind") == "overrun" and "late_ns" in ev and "timer" in ev}
+
+
 def resimulate_node(node: Node, frames: Iterable[TimedFrame], path: PathLike = "",
-               start_ns: int | None = None, handled: OutOfOrder | None = None) -> tuple[
+               start_ns: int | None = None, handled: OutOfOrder | None = None,
+               late: Mapping[tuple[str, int], int] | None = None) -> tuple[
         CapturePort, list[TimedFrame], int, int, int]:
     """Run ``node`` on ``frames`` (in log order), started at ``start_ns`` (default: when the
     first frame was queued); returns its port, the recorded frames of the node, the number
     fed, the last rx time and the longest tx -> rx time seen (ns).
 
     A frame in ``handled`` goes as its runner handled it: after the node's timers due up to
-    the one the runner fired before it, though its rx time is earlier, or not at all."""
+    the one the runner fired before it, though its rx time is earlier, or not at all. A timer
+    in ``late`` (:func:`late_timers`) fires as late as its runner said it did."""
     port = CapturePort(node.name)
+    port.late = late or {}
     node.attach(port)
     recorded: list[TimedFrame] = []
     fed = last_rx = longest = 0
@@ -302,7 +323,9 @@ def check_node(path: PathLike, node: Node, *, wall_clock: bool) -> CheckReport:
     # on its own (after the other side, say), or after a bring-up (a virtual-time run's).
     start = min((tf.tx_ns for tf in frames if tf.sender == node.name), default=None)
     handled = out_of_order(path, node.name) if wall_clock else None
-    port, recorded, fed, last_rx, longest = resimulate_node(node, frames, path, start, handled)
+    late = late_timers(path) if wall_clock else None
+    port, recorded, fed, last_rx, longest = resimulate_node(node, frames, path, start, handled,
+                                                            late)
     # A wall-clock run's nodes stop when its runner does (the other side's end, say): at the
     # event that stopped it, as its summary says (older logs: the node's own last frame).
     end = (max((tf.tx_ns for tf in recorded), default=last_rx) if wall_clock

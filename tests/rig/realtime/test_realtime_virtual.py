@@ -43,6 +43,7 @@ from rig.cli.launcher import (
 )
 from rig.cli.main import main, parse_args
 from rig.cli.simulate import rig_config, sim_config
+from rig.control.controller import ControllerNode
 from rig.errors import BusError, ConfigError
 from rig.logs.events import EventLog
 from rig.logs.foxglove import PlantView
@@ -666,6 +667,37 @@ def test_an_overrun_after_a_late_wake_up_is_put_on_the_system(tmp_path: Path) ->
     assert events and events[0]["cause"] == "woke late", events
     assert events[0]["waited_ms"] >= 7.0 > events[0]["busy_ms"], events[0]
     assert result.pacing["overrun_causes"]["woke late"] >= 1
+
+
+@pytest.mark.realtime
+def test_a_sync_producer_that_woke_late_skips_the_missed_cycles_and_replays(tmp_path: Path
+                                                                            ) -> None:
+    # the controller alone (no feedback: its watch is not armed), on a bus whose third timed-out
+    # wait returns 12 ms late: the SYNC due then goes out late, the two cycles it ran into are
+    # skipped, and the next SYNC keeps the 5 ms grid
+    log_path = tmp_path / "skip.mcap"
+    rig = RigConfig()
+    with _OversleepingBus(f"skip{os.getpid()}") as can_bus, RunLogWriter(log_path) as log:
+        clock = RunClock()
+        controller = ControllerNode(rig, CONTROLLER)
+        runner = RealTimeRunner(can_bus, [controller], rig=rig, clock=clock, log=log,
+                                period_tag="sync")
+        runner.run(clock.now_ns() + 60 * MS)
+    events = [m for _, m in read_topic(log_path, "/events") if m["kind"] == "overrun"]
+    assert events and controller.syncs_skipped == sum(
+        e["late_ns"] // rig.control_period_ns for e in events) >= 2, events
+    syncs = [tf.tx_ns for tf in read_frames(log_path) if tf.frame.can_id == 0x080]
+    assert len(syncs) == controller.cycles
+    # the log replays bit for bit with the runner's lateness, and not without it
+    report = check_node(log_path, ControllerNode(rig, CONTROLLER), wall_clock=True)
+    assert report.ok, report.describe()
+    frames = sorted(read_frames(log_path), key=lambda tf: tf.rx_ns)
+    start = min(tf.tx_ns for tf in frames if tf.sender == "controller")
+    again = ControllerNode(rig, CONTROLLER)
+    port, *_ = resimulate_node(again, frames, log_path, start)
+    port.fire_timers(again, syncs[-1])  # (it hears no frame: its timers fire up to the end)
+    unskipped = [tf for tf in port.sent if tf.frame.can_id == 0x080 and tf.tx_ns <= syncs[-1]]
+    assert len(unskipped) == len(syncs) + controller.syncs_skipped
 
 
 class _LaggingBus(can.BusABC):
