@@ -54,10 +54,22 @@ MAX_JITTER_P99_S = 0.0025
 MAX_ISE_RATIO = 1.5
 
 
+#: Supervision of these runs, control periods (50 ms). User-Mode Linux's guest now and then
+#: wakes a process 10-40 ms late (their overrun events say "woke late": the system's, not
+#: the loop's); at the default 2-3 periods such a stall stops the drive safely, as it should
+#: (tests/vcan/test_faults_vcan.py judges those reactions). These runs judge holding, timing
+#: and the logs, so their supervision rides out the guest's stalls.
+SUPERVISION_PERIODS = 10
+_WIDE = {"feedback_timeout_periods": SUPERVISION_PERIODS,
+         "rpdo_timeout_periods": SUPERVISION_PERIODS, "sync_timeout_periods": SUPERVISION_PERIODS}
+_WIDE_ARGV = [a for flag in ("--feedback-timeout", "--rpdo-timeout", "--sync-timeout")
+              for a in (flag, str(SUPERVISION_PERIODS))]
+
+
 def _episode() -> EpisodeConfig:
     return EpisodeConfig(
         controller=CONTROLLER,
-        rig=RigConfig().with_delay(command_s=DELAY_S), duration_s=10.0)
+        rig=RigConfig(**_WIDE).with_delay(command_s=DELAY_S), duration_s=10.0)
 
 
 def _vcan_up(channel: str) -> None:
@@ -103,11 +115,12 @@ def both_delayed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[OneProces
         done = subprocess.run(
             [sys.executable, "-m", "rig.cli", "simulate", "--realtime", "--one-process",
              "--channel", channel, "--delay", str(DELAY_S), "--feedback-delay", str(DELAY_S),
-             "--lqr", "--duration", "10", "--json", "--out", str(log)],
+             "--lqr", "--duration", "10", "--json", "--out", str(log), *_WIDE_ARGV],
             cwd=REPO, capture_output=True, text=True, timeout=300, check=False)
         assert done.returncode == 0, done.stderr
         cfg = EpisodeConfig(controller=CONTROLLER, duration_s=10.0,
-                            rig=RigConfig().with_delay(command_s=DELAY_S, feedback_s=DELAY_S))
+                            rig=RigConfig(**_WIDE).with_delay(command_s=DELAY_S,
+                                                              feedback_s=DELAY_S))
         yield OneProcessRun(json.loads(done.stdout), log, cfg)
     finally:
         vcan_down(channel)
