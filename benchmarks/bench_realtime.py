@@ -10,8 +10,10 @@ One vcan, netem 10 ms on the command path (0x201) and on the feedback path (the 
    with its thread-based task (a software timer in Python, like the rig's) and once with the
    kernel's broadcast manager (BCM, no Python in the loop) where can-bcm loads;
 2. the rig: ``dip-rig simulate --realtime``'s two processes, LQR, 3 degree tilt;
-3. the rig in one process (``--one-process``), last, as this process then asks for
-   SCHED_FIFO and locked memory as the rig's sides do.
+3. the rig in one process (``--one-process``), as this process then asks for SCHED_FIFO and
+   locked memory as the rig's sides do;
+4. the floor: a bare Python loop sleeping to the same 5 ms grid in this process, at that
+   scheduling (``--floor-only`` measures just this, on any machine: the host's floor, say).
 
 Jitter is measured the same way for all: |interval - 5 ms| between the kernel receive
 timestamps of consecutive SYNC frames at another socket (for the rig, the rx times in its
@@ -43,6 +45,7 @@ from rig.control.design import lqr_gains
 from rig.control.linear_model import LinearModel
 from rig.logs.loop_delay import LatencyStats
 from rig.logs.reader import read_frames
+from rig.realtime.priority import DEFAULT_PRIORITY, enter_realtime
 from rig.rig_config import COMMAND_IDS, FEEDBACK_IDS, ControllerConfig, RigConfig
 
 PERIOD_S = RigConfig().control_period_ns * 1e-9  # the rig's default, 5 ms
@@ -128,6 +131,30 @@ def rig_run(channel: str, duration_s: float, delay_s: float, *, one_process: boo
                                   if tf.frame.can_id in FEEDBACK_IDS]))
 
 
+def sleep_loop_jitter(duration_s: float) -> LatencyStats:
+    """The floor under any Python loop here: a bare loop that sleeps to a 5 ms grid, its
+    |interval - period| between wake-ups (monotonic clock), at this process's scheduling."""
+    period_ns = round(PERIOD_S * 1e9)
+    woke: list[int] = []
+    due = time.monotonic_ns()
+    end = due + round(duration_s * 1e9)
+    while due < end:
+        due += period_ns
+        wait = due - time.monotonic_ns()
+        if wait > 0:
+            time.sleep(wait * 1e-9)
+        woke.append(time.monotonic_ns())
+    return LatencyStats.of([abs(b - a - period_ns) for a, b in pairwise(woke)])
+
+
+def _floor_only(duration_s: float) -> None:
+    granted = enter_realtime(DEFAULT_PRIORITY)
+    floor = sleep_loop_jitter(duration_s)
+    print(f"bare {PERIOD_S * 1e3:g} ms sleep loop, {duration_s:g} s, {granted['scheduling']}, "
+          f"{granted['memory']}: |interval - period| p50 {floor.median_s * 1e3:.3f} ms, p99 "
+          f"{floor.p99_s * 1e3:.3f} ms, max {floor.max_s * 1e3:.3f} ms")
+
+
 def _row(name: str, s: LatencyStats, extra: str = "") -> None:
     ms = 1e3
     print(f"{name:44s} {s.median_s * ms:8.3f} {s.p99_s * ms:8.3f} {s.max_s * ms:8.3f}  {extra}")
@@ -138,7 +165,12 @@ def main() -> None:
     p.add_argument("--duration", type=float, default=10.0, help="seconds per measurement")
     p.add_argument("--channel", default="vcanbench")
     p.add_argument("--delay", type=float, default=0.010, help="netem delay on 0x201, s")
+    p.add_argument("--floor-only", action="store_true",
+                   help="only the bare sleep loop (needs no CAN: the host's floor, say)")
     args = p.parse_args()
+    if args.floor_only:
+        _floor_only(args.duration)
+        return
     if not kernel_has_can():
         sys.exit("no kernel CAN here: run it in User-Mode Linux, "
                  "tests/uml/run_in_uml.sh -t 300 -- .venv/bin/python benchmarks/bench_realtime.py")
@@ -149,6 +181,7 @@ def main() -> None:
         kernel = send_periodic_jitter(args.channel, args.duration, kernel=True) if bcm else None
         rig = rig_run(args.channel, args.duration, args.delay)
         one = rig_run(args.channel, args.duration, args.delay, one_process=True)
+        floor = sleep_loop_jitter(args.duration)  # this process asked for SCHED_FIFO above
     finally:
         vcan_down(args.channel)
     print(f"vcan {args.channel}, netem {args.delay * 1e3:g} ms on the command and the feedback "
@@ -163,6 +196,8 @@ def main() -> None:
             f" (drive {numbers.drive_load * 100:.0f} %)" if numbers.drive_load is not None else "")
         _row(name, numbers.jitter, f"overruns {pacing['overruns']}, timer lateness p99 "
                                    f"{late['p99_s'] * 1e3:.3f} ms, {load}")
+    _row("a bare 5 ms sleep loop (monotonic clock)", floor,
+         "the floor: what the OS gives any loop here")
     _row("python-can send_periodic, thread task", thread, "baseline: a Python timer")
     if kernel is not None:
         _row("python-can send_periodic, kernel BCM", kernel, "baseline: no Python in the loop")
