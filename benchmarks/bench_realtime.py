@@ -143,7 +143,9 @@ def sleep_loop_jitter(duration_s: float) -> LatencyStats:
         wait = due - time.monotonic_ns()
         if wait > 0:
             time.sleep(wait * 1e-9)
-        woke.append(time.monotonic_ns())
+        now = time.monotonic_ns()
+        woke.append(now)
+        due += (now - due) // period_ns * period_ns  # missed cycles skipped, as the rig's SYNC
     return LatencyStats.of([abs(b - a - period_ns) for a, b in pairwise(woke)])
 
 

@@ -57,9 +57,10 @@ class NodePort(Protocol):
         """Current time on the run's clock, ns."""
 
     def timer_late_ns(self) -> int:
-        """How much later than its due time the timer being handled fired, ns: 0 in virtual
-        time; in real time what the process's waking late cost (a periodic producer skips
-        the cycles it missed rather than sending them all at once)."""
+        """How much later than its due time the timer being handled fired, ns, for whatever
+        reason: 0 in virtual time; in real time 0 unless it was a control period or more
+        (an overrun, which the log keeps so that a replay sees the same). A periodic producer
+        skips the cycles it missed rather than sending them all at once."""
 
     def record(self, topic: str, values: Mapping[str, float]) -> None:
         """Log decoded signals under ``topic`` at the current time."""

@@ -5,6 +5,9 @@ the consumer starts watching when the first message comes, reports the loss once
 came for the timeout, and watches again as soon as the message is back, so every later loss
 is reported too. Pure logic, no clock: the node passes its times (integer ns).
 
+Times are integers on the caller's clock: ns for the consumers here, a count of SYNCs sent for
+the controller's feedback watch (rig.control.supervision), whatever the names say.
+
 Call sequence: ``Watchdog(timeout_ns)`` -> ``seen(now_ns)`` for every message, ``expired(now_ns)``
 from a periodic timer (at least as often as the reaction must be fast).
 """

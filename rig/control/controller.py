@@ -72,7 +72,6 @@ class ControllerNode(Node):
         self._raw = [0, 0, 0, 0, 0, 0, 0]  # statusword, pos, vel, th1, w1, th2, w2 (raw)
         self._have = 0
         self._controlword = 0
-        self.cycles = 0
         self.syncs_skipped = 0  # SYNC cycles missed by waking late (real time only)
         self.commands = 0
         self.saturated = 0
@@ -91,8 +90,7 @@ class ControllerNode(Node):
     def on_timer(self, tag: str, now_ns: int) -> None:
         port = self.port
         if tag == "sync":
-            self.cycles += 1
-            stop = self.supervisor.tick(now_ns)
+            stop = self.supervisor.tick(now_ns)  # counts the SYNC (cycles)
             if stop is not None:
                 self._stopped(stop)
             port.send(_SYNC)
@@ -164,6 +162,11 @@ class ControllerNode(Node):
         data = encode_rpdo1(controlword, torque_permille)
         self.sent[data] += 1
         self.port.send(Frame(int(CobId.DRIVE_RPDO1), data))
+
+    @property
+    def cycles(self) -> int:
+        """SYNCs sent (the supervisor counts them)."""
+        return self.supervisor.syncs
 
     def state_estimate(self) -> tuple[float, float, float, float, float, float]:
         """[x, theta1, theta2, dx, dtheta1, dtheta2] from the last raw feedback (SI units)."""

@@ -6,8 +6,10 @@ supervision ``"watchdog"``, named in the summary as ``timer``):
 - *lateness*: when the timer fired, less when it was due (ns; >= 0);
 - *period jitter*: ``|interval - period|`` between consecutive firings, the control-period
   jitter a receiver of the SYNCs sees;
-- *overruns*: firings a whole period or more late, cycles the loop fell behind by, counted
-  by cause (the runner's: its wait returned late, or it was busy).
+- *overruns*: firings a whole period or more late, counted by cause (the runner's: its wait
+  returned late, or it was busy). A timer that keeps its grid fires once per missed period
+  after a stall (the drive's supervision); the controller's SYNC skips the missed cycles
+  (one late firing, the cycles in its ``syncs_skipped``).
 
 For every frame: *rx handling*, from the bus's receive timestamp (the kernel's, on socketcan)
 to the handler that took it, i.e. the receive path's own latency. And *load*: the share of wall

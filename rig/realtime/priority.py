@@ -28,10 +28,11 @@ DEFAULT_PRIORITY = 10  # SCHED_FIFO 1..99: above ordinary processes, below kerne
 
 def drive_priority(control_priority: int) -> int:
     """The drive side's SCHED_FIFO priority beside a controller at ``control_priority``: one
-    above (0 stays 0). The drive side stands for hardware, which never waits for the
-    controller's CPU; at equal priority a FIFO task that wakes waits until the running one
-    blocks, and in User-Mode Linux (one CPU) the drive side's timers fired up to 0.96 s late
-    while the control side started up and brought the devices up."""
+    above (0 stays 0; capped at 99, where the two are equal). The drive side stands for
+    hardware, which never waits for the controller's CPU; at equal priority a FIFO task that
+    wakes waits until the running one blocks, and in User-Mode Linux (one CPU) the drive
+    side's timers fired up to 0.96 s late while the control side started up and brought the
+    devices up."""
     return 0 if control_priority == 0 else min(control_priority + 1, 99)
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 

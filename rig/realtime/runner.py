@@ -288,10 +288,12 @@ class RealTimeRunner:
                     if due is None or self._stop is not None:
                         break
                     _, _, node, tag = heapq.heappop(timers)
-                    if self.pacing.fired(tag, due, now):
-                        self._overrun(tag, due, now)
+                    overrun = self.pacing.fired(tag, due, now)
+                    if overrun:
+                        self._overrun(node, tag, due, now)
                     self.event_ns = self._last_due = due
-                    self.timer_late_ns = now - due  # logged with an overrun: replays
+                    # only what the log keeps (an overrun's late_ns), so that a replay sees it
+                    self.timer_late_ns = now - due if overrun else 0
                     node.on_timer(tag, due)  # the due time: periodic timers keep their grid
                     self.timer_late_ns = 0
                     worked = True
@@ -377,14 +379,15 @@ class RealTimeRunner:
             wake = end_ns
         return wake
 
-    def _overrun(self, tag: str, due: int, now: int) -> None:
+    def _overrun(self, node: Node, tag: str, due: int, now: int) -> None:
         """A timer fired a period or more late: counted by cause, and an event in the log.
 
         The cause is where the time between its due time and now went. A wait never runs
         past the next timer, so time in a wait after it fell due is the system's: it did not
-        run the process when the wait ended (``waited_ms``, cause ``woke late``). The rest is
-        the process's own work (``busy_ms``, cause ``busy`` when it is the larger part:
-        handlers, logging, ``housekeeping_ms`` of it the log flush and clock check)."""
+        run the process when the wait ended, or woke it late (``waited_ms``, cause ``woke
+        late``). The rest was spent outside a wait (``busy_ms``, cause ``busy`` when it is the
+        larger part): the process's own work (handlers, logging; ``housekeeping_ms`` of it the
+        log flush and clock check), or being preempted, or faulting pages, while at it."""
         late = now - due
         spent = {"wait": 0, "housekeeping": 0}
         for begin, end, kind in reversed(self._spans):
@@ -396,7 +399,7 @@ class RealTimeRunner:
         self.pacing.overrun(cause)
         if self.events is not None:
             self.events.event(due, "runner", "overrun", {
-                "timer": tag, "late_ms": late / 1e6,
+                "timer": tag, "node": node.name, "late_ms": late / 1e6,
                 "detail": f"{tag} timer {late / 1e6:.2f} ms late ({cause}: "
                           f"{waited / 1e6:.2f} ms in a wait, {(late - waited) / 1e6:.2f} ms "
                           f"of work)",

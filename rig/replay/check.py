@@ -205,14 +205,15 @@ def out_of_order(path: PathLike, node_name: str) -> dict[tuple[int, bool, bytes,
     return found
 
 
-def late_timers(path: PathLike) -> dict[tuple[str, int], int]:
-    """(timer tag, due ns) -> how late a real-time runner fired it (ns), from its ``overrun``
-    events: what NodePort.timer_late_ns told the node then."""
+def late_timers(path: PathLike, node_name: str) -> dict[tuple[str, int], int]:
+    """(timer tag, due ns) -> how late a real-time runner fired that timer of ``node_name``
+    (ns), from its ``overrun`` events: what NodePort.timer_late_ns told the node then."""
     if TOPIC_EVENTS not in channels(path):
         return {}
     return {(str(ev["timer"]), t_ns): int(ev["late_ns"]) for t_ns, ev in
             read_topic(path, TOPIC_EVENTS)
-            if ev.get("kind") == "overrun" and "late_ns" in ev and "timer" in ev}
+            if ev.get("kind") == "overrun" and ev.get("node") == node_name
+            and "late_ns" in ev and "timer" in ev}
 
 
 def resimulate_node(node: Node, frames: Iterable[TimedFrame], path: PathLike = "",
@@ -323,7 +324,7 @@ def check_node(path: PathLike, node: Node, *, wall_clock: bool) -> CheckReport:
     # on its own (after the other side, say), or after a bring-up (a virtual-time run's).
     start = min((tf.tx_ns for tf in frames if tf.sender == node.name), default=None)
     handled = out_of_order(path, node.name) if wall_clock else None
-    late = late_timers(path) if wall_clock else None
+    late = late_timers(path, node.name) if wall_clock else None
     port, recorded, fed, last_rx, longest = resimulate_node(node, frames, path, start, handled,
                                                             late)
     # A wall-clock run's nodes stop when its runner does (the other side's end, say): at the

@@ -34,9 +34,10 @@ fi
 
 uml=$(command -v linux.uml || true)
 if [[ -z $uml || ! -d /usr/lib/uml/modules ]] || ! command -v insmod >/dev/null \
-    || ! command -v ip >/dev/null || ! command -v tc >/dev/null; then
+    || ! command -v ip >/dev/null || ! command -v tc >/dev/null \
+    || ! command -v setsid >/dev/null; then
     echo "run_in_uml.sh: User-Mode Linux is not installed: install the Debian packages" \
-        "user-mode-linux kmod iproute2 (tests/uml/install_deps.sh does it)" >&2
+        "user-mode-linux kmod iproute2 util-linux (tests/uml/install_deps.sh does it)" >&2
     exit 3
 fi
 
@@ -77,7 +78,9 @@ venv=${VIRTUAL_ENV:-}
 uml_pid=
 watchdog=
 cleanup() {
-    [[ -n $uml_pid ]] && kill -KILL -- "-$uml_pid" 2>/dev/null
+    # (the process alone if setsid had not made its group yet)
+    [[ -n $uml_pid ]] && { kill -KILL -- "-$uml_pid" 2>/dev/null || kill -KILL "$uml_pid"; } \
+        2>/dev/null
     [[ -n $watchdog ]] && kill -- "-$watchdog" 2>/dev/null
     if ((keep)); then
         echo "run_in_uml.sh: job directory kept: $job_dir" >&2

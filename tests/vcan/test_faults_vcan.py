@@ -273,8 +273,14 @@ def test_encoder_silence_quick_stops_the_drive_within_three_periods(encoder_sile
     off = _torque_off_at(run, start)
     stop = _first_stop(run, "controller", start)
     assert stop["cause"] == "feedback missing", stop
-    assert stop["t_ns"] - start <= 3 * PERIOD_NS, stop
+    # decided within 3 control periods counted as the watch counts them, in SYNCs sent: a
+    # stall of the guest inside the window delays SYNC and decision alike (the producer
+    # skips what it missed), so the wall time may say more, by the stall
     rx = _quick_stop_rx(frames, start)
+    quick_stop_tx = next(tf.tx_ns for tf in frames if tf.rx_ns == rx and tf.frame.can_id == 0x201)
+    syncs = [tf for tf in frames if tf.frame.can_id == 0x080 and tf.sender == "controller"
+             and start <= tf.tx_ns < quick_stop_tx]
+    assert len(syncs) <= 3, (len(syncs), stop, _stalls(run))
     assert rx - start <= 3 * PERIOD_NS + WIRE_MARGIN_NS, (rx - start) / 1e6
     assert off - start <= 3 * PERIOD_NS + WIRE_MARGIN_NS  # the quick stop's rx at the drive
 

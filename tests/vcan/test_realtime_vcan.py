@@ -54,7 +54,7 @@ MAX_JITTER_P99_S = 0.0025
 MAX_ISE_RATIO = 1.5
 
 
-#: Supervision of these runs, control periods (50 ms). User-Mode Linux's guest now and then
+#: Supervision of these runs: 10 control periods (50 ms). User-Mode Linux's guest now and then
 #: wakes a process 10-40 ms late (their overrun events say "woke late": the system's, not
 #: the loop's); at the default 2-3 periods such a stall stops the drive safely, as it should
 #: (tests/vcan/test_faults_vcan.py judges those reactions). These runs judge holding, timing

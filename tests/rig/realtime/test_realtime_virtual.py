@@ -664,8 +664,9 @@ def test_an_overrun_after_a_late_wake_up_is_put_on_the_system(tmp_path: Path) ->
                                 log=log, period_tag="sync")
         result = runner.run(clock.now_ns() + 60 * MS)
     events = [m for _, m in read_topic(log_path, "/events") if m["kind"] == "overrun"]
-    assert events and events[0]["cause"] == "woke late", events
-    assert events[0]["waited_ms"] >= 7.0 > events[0]["busy_ms"], events[0]
+    overslept = [e for e in events if e["waited_ms"] >= 7.0]  # (a busy start may come first)
+    assert overslept and overslept[0]["cause"] == "woke late", events
+    assert overslept[0]["busy_ms"] < overslept[0]["waited_ms"], overslept[0]
     assert result.pacing["overrun_causes"]["woke late"] >= 1
 
 
