@@ -146,7 +146,7 @@ def sleep_loop_jitter(duration_s: float) -> LatencyStats:
         now = time.monotonic_ns()
         woke.append(now)
         due += (now - due) // period_ns * period_ns  # missed cycles skipped, as the rig's SYNC
-    return LatencyStats.of([abs(b - a - period_ns) for a, b in pairwise(woke)])
+    return _jitter(woke, period_ns)
 
 
 def _floor_only(duration_s: float) -> None:

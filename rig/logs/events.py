@@ -24,6 +24,9 @@ TOPIC_EVENTS: Final = "/events"
 HANDLED_LATE: Final = "handled_late"
 #: A frame a real-time runner took from the bus after its run stopped: no node saw it.
 NOT_HANDLED: Final = "not_handled"
+#: A timer a real-time runner fired a control period or more late, with its exact lateness
+#: (``late_ns``), which a re-simulation gives the node as the runner did.
+OVERRUN: Final = "overrun"
 
 _SCHEMA: Final = {
     "type": "object",

@@ -70,7 +70,7 @@ from rig.bus.frames import FOREIGN, Frame
 from rig.bus.node import Node
 from rig.bus.wire_timing import transmission_table
 from rig.errors import ConfigError
-from rig.logs.events import HANDLED_LATE, NOT_HANDLED, EventLog
+from rig.logs.events import HANDLED_LATE, NOT_HANDLED, OVERRUN, EventLog
 from rig.logs.writer import RunLogWriter
 from rig.realtime.clock import RunClock
 from rig.realtime.pacing import Pacing
@@ -398,7 +398,7 @@ class RealTimeRunner:
         cause = "woke late" if 2 * waited >= late else "busy"
         self.pacing.overrun(cause)
         if self.events is not None:
-            self.events.event(due, "runner", "overrun", {
+            self.events.event(due, "runner", OVERRUN, {
                 "timer": tag, "node": node.name, "late_ms": late / 1e6,
                 "detail": f"{tag} timer {late / 1e6:.2f} ms late ({cause}: "
                           f"{waited / 1e6:.2f} ms in a wait, {(late - waited) / 1e6:.2f} ms "

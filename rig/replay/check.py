@@ -40,7 +40,7 @@ from rig.bus.frames import Frame, TimedFrame
 from rig.bus.node import PLANT_SIDE_NODES, Node
 from rig.canopen.protocol import CobId
 from rig.errors import ConfigError, LogFormatError
-from rig.logs.events import HANDLED_LATE, NOT_HANDLED, TOPIC_EVENTS
+from rig.logs.events import HANDLED_LATE, NOT_HANDLED, OVERRUN, TOPIC_EVENTS
 from rig.logs.reader import channels, read_frames, read_metadata, read_topic
 from rig.rig_config import ControllerConfig
 
@@ -57,7 +57,7 @@ class CapturePort:
         self._timers: list[tuple[int, int, str]] = []
         self._seq = 0
         #: (tag, due ns) -> how late the runner fired that timer (its overrun events)
-        self.late: Mapping[tuple[str, int], int] = {}
+        self.late: LateTimers = {}
         self._late_now = 0
 
     def send(self, frame: Frame) -> None:
@@ -186,39 +186,41 @@ def _end_of_log(path: PathLike, last_rx_ns: int) -> int:
 OutOfOrder = Mapping[tuple[int, bool, bytes, int], int | None]
 
 
-def out_of_order(path: PathLike, node_name: str) -> dict[tuple[int, bool, bytes, int], int | None]:
-    """The frames a real-time runner handled for ``node_name`` otherwise than in rx order
-    with its timers (its ``handled_late`` and ``not_handled`` events, rig.realtime.runner)."""
+#: (timer tag, due ns) -> how late a real-time runner fired that timer (ns).
+LateTimers = Mapping[tuple[str, int], int]
+
+
+def runner_order(path: PathLike, node_name: str) -> tuple[
+        dict[tuple[int, bool, bytes, int], int | None], dict[tuple[str, int], int]]:
+    """How a real-time runner handled ``node_name``'s events otherwise than a virtual clock
+    would, from its /events in one pass: the frames it handled otherwise than in rx order with
+    its timers (``handled_late`` and ``not_handled`` events, :data:`OutOfOrder`), and the
+    timers it fired late enough to tell the node (``overrun`` events: what
+    NodePort.timer_late_ns said then, :data:`LateTimers`)."""
+    handled: dict[tuple[int, bool, bytes, int], int | None] = {}
+    late: dict[tuple[str, int], int] = {}
     if TOPIC_EVENTS not in channels(path):
-        return {}
-    found: dict[tuple[int, bool, bytes, int], int | None] = {}
+        return handled, late
     for t_ns, ev in read_topic(path, TOPIC_EVENTS):
         kind = ev.get("kind")
+        if kind == OVERRUN:
+            if ev.get("node") == node_name and "late_ns" in ev and "timer" in ev:
+                late[(str(ev["timer"]), t_ns)] = int(ev["late_ns"])
+            continue
         if kind not in (HANDLED_LATE, NOT_HANDLED) or node_name not in ev.get("nodes", ()):
             continue
         try:
             key = (int(ev["can_id"]), bool(ev["extended"]), bytes.fromhex(ev["data"]), t_ns)
-            found[key] = t_ns + int(ev["timer_after_ns"]) if kind == HANDLED_LATE else None
+            handled[key] = t_ns + int(ev["timer_after_ns"]) if kind == HANDLED_LATE else None
         except (KeyError, TypeError, ValueError) as exc:
             raise LogFormatError(f"{os.fspath(path)}: a {kind} event at {t_ns} ns lacks a "
                                  f"field: {exc}") from exc
-    return found
-
-
-def late_timers(path: PathLike, node_name: str) -> dict[tuple[str, int], int]:
-    """(timer tag, due ns) -> how late a real-time runner fired that timer of ``node_name``
-    (ns), from its ``overrun`` events: what NodePort.timer_late_ns told the node then."""
-    if TOPIC_EVENTS not in channels(path):
-        return {}
-    return {(str(ev["timer"]), t_ns): int(ev["late_ns"]) for t_ns, ev in
-            read_topic(path, TOPIC_EVENTS)
-            if ev.get("kind") == "overrun" and ev.get("node") == node_name
-            and "late_ns" in ev and "timer" in ev}
+    return handled, late
 
 
 def resimulate_node(node: Node, frames: Iterable[TimedFrame], path: PathLike = "",
                start_ns: int | None = None, handled: OutOfOrder | None = None,
-               late: Mapping[tuple[str, int], int] | None = None) -> tuple[
+               late: LateTimers | None = None) -> tuple[
         CapturePort, list[TimedFrame], int, int, int]:
     """Run ``node`` on ``frames`` (in log order), started at ``start_ns`` (default: when the
     first frame was queued); returns its port, the recorded frames of the node, the number
@@ -226,7 +228,7 @@ def resimulate_node(node: Node, frames: Iterable[TimedFrame], path: PathLike = "
 
     A frame in ``handled`` goes as its runner handled it: after the node's timers due up to
     the one the runner fired before it, though its rx time is earlier, or not at all. A timer
-    in ``late`` (:func:`late_timers`) fires as late as its runner said it did."""
+    in ``late`` (:func:`runner_order`) fires as late as its runner said it did."""
     port = CapturePort(node.name)
     port.late = late or {}
     node.attach(port)
@@ -323,8 +325,7 @@ def check_node(path: PathLike, node: Node, *, wall_clock: bool) -> CheckReport:
     # The node started with its first frame, which it sends as it starts: its process started
     # on its own (after the other side, say), or after a bring-up (a virtual-time run's).
     start = min((tf.tx_ns for tf in frames if tf.sender == node.name), default=None)
-    handled = out_of_order(path, node.name) if wall_clock else None
-    late = late_timers(path, node.name) if wall_clock else None
+    handled, late = runner_order(path, node.name) if wall_clock else (None, None)
     port, recorded, fed, last_rx, longest = resimulate_node(node, frames, path, start, handled,
                                                             late)
     # A wall-clock run's nodes stop when its runner does (the other side's end, say): at the

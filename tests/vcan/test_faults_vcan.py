@@ -147,13 +147,13 @@ def _emcys(frames: list[TimedFrame], after_ns: int) -> list[tuple[int, int, int]
     return out
 
 
-def _quick_stop_rx(frames: list[TimedFrame], after_ns: int) -> int:
-    """rx time (ns) of the controller's first quick-stop RPDO1 after ``after_ns``."""
+def _quick_stop(frames: list[TimedFrame], after_ns: int) -> TimedFrame:
+    """The controller's first quick-stop RPDO1 received after ``after_ns``."""
     for tf in frames:
         if (tf.sender == "controller" and tf.frame.can_id == 0x201 and tf.rx_ns >= after_ns
                 and int.from_bytes(tf.frame.data[:2], "little") & _QUICK_STOP_MASK
                 == _QUICK_STOP):
-            return tf.rx_ns
+            return tf
     raise AssertionError("the controller never quick-stopped the drive")
 
 
@@ -221,6 +221,15 @@ def _torque_off_at(run: FaultRun, after_ns: int) -> int:
     return later[0]
 
 
+def _silence_reaction(run: FaultRun, silent: str, stopper: str
+                      ) -> tuple[int, list[TimedFrame], int, dict[str, Any]]:
+    """A silence of ``silent`` and ``stopper``'s answer: when the silence began (run ns), the
+    log's frames, when the plant's force went off for good, and ``stopper``'s safe stop."""
+    start, frames = _silenced(run, silent)
+    off = _torque_off_at(run, start)  # the plant's force, at the decision
+    return start, frames, off, _first_stop(run, stopper, start)
+
+
 def _silenced(run: FaultRun, node: str) -> tuple[int, list[TimedFrame]]:
     """When ``node`` went silent (run ns) and the log's frames: it sent none after that."""
     _faults_are_logged(run, {"silence"})
@@ -238,11 +247,8 @@ def controller_silent(channel: str, tmp_path_factory: pytest.TempPathFactory) ->
 
 
 def test_controller_silence_takes_the_torque_off(controller_silent: FaultRun) -> None:
-    run = controller_silent
-    start, frames = _silenced(run, "controller")
+    start, frames, off, stop = _silence_reaction(controller_silent, "controller", "drive")
     limit = CONSUMER_NS + 2 * PERIOD_NS
-    off = _torque_off_at(run, start)  # the plant's force, at the drive's decision
-    stop = _first_stop(run, "drive", start)
     assert stop["cause"] in ("SYNC lost", "RPDO1 lost"), stop
     assert stop["t_ns"] - start <= limit, stop  # the drive's decision
     assert off - start <= limit
@@ -269,17 +275,15 @@ def encoder_silent(channel: str, tmp_path_factory: pytest.TempPathFactory) -> Fa
 def test_encoder_silence_quick_stops_the_drive_within_three_periods(encoder_silent: FaultRun
                                                                     ) -> None:
     run = encoder_silent
-    start, frames = _silenced(run, "encoder_lower")
-    off = _torque_off_at(run, start)
-    stop = _first_stop(run, "controller", start)
+    start, frames, off, stop = _silence_reaction(run, "encoder_lower", "controller")
     assert stop["cause"] == "feedback missing", stop
     # decided within 3 control periods counted as the watch counts them, in SYNCs sent: a
     # stall of the guest inside the window delays SYNC and decision alike (the producer
     # skips what it missed), so the wall time may say more, by the stall
-    rx = _quick_stop_rx(frames, start)
-    quick_stop_tx = next(tf.tx_ns for tf in frames if tf.rx_ns == rx and tf.frame.can_id == 0x201)
+    quick_stop = _quick_stop(frames, start)
+    rx = quick_stop.rx_ns
     syncs = [tf for tf in frames if tf.frame.can_id == 0x080 and tf.sender == "controller"
-             and start <= tf.tx_ns < quick_stop_tx]
+             and start <= tf.tx_ns < quick_stop.tx_ns]
     assert len(syncs) <= 3, (len(syncs), stop, _stalls(run))
     assert rx - start <= 3 * PERIOD_NS + WIRE_MARGIN_NS, (rx - start) / 1e6
     assert off - start <= 3 * PERIOD_NS + WIRE_MARGIN_NS  # the quick stop's rx at the drive
@@ -317,7 +321,7 @@ def test_a_malformed_rpdo_is_refused_and_answered_by_emcy(malformed: FaultRun) -
              if stop["cause"].startswith(("EMCY 0x8210", "EMCY 0x8220"))]
     assert stops, (run.summary["safety"]["safe_stops"], _stalls(run))
     at = stops[0]["t_ns"]  # the EMCY's rx
-    assert _quick_stop_rx(frames, at) - at <= PERIOD_NS + WIRE_MARGIN_NS
+    assert _quick_stop(frames, at).rx_ns - at <= PERIOD_NS + WIRE_MARGIN_NS
 
 
 # --- spoofed and fuzzed frames: every applied command the controller's or reported forged ----
