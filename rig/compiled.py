@@ -14,10 +14,11 @@ sit next to their sources (where an extension module would win at import, stale 
 
 What compiling changes, and the rules the sources keep for it (tools/build_compiled.py lists
 the modules): a compiled module's own classes become native (fixed attributes, no patching,
-no plain-Python subclass) unless they derive from a plain Python class; so rig.bus.node stays
-Python and every node class keeps Python's attribute rules (a subclass's class attribute
-``name`` is what every caller sees), and a compiled class that others subclass in plain
-Python says ``@mypyc_attr(allow_interpreted_subclasses=True)``. Typed arguments are checked
+no plain-Python subclass) unless they derive from a plain Python class; a compiled class
+that others subclass in plain Python says ``@mypyc_attr(allow_interpreted_subclasses=True)``,
+and since compiled code reads a native attribute from the instance's slot, a plain-Python
+subclass's class attribute of the same name is invisible to it (``rig.bus.node.Node`` copies
+``name`` and ``accepts`` into the slots for that reason). Typed arguments are checked
 (a wrong type is a TypeError): modules whose bad-input checks must raise the project's errors
 stay Python. A value narrowed by a test (``x.a is None``) stays narrowed across calls for
 mypyc, so a loop re-reads what a call may have changed instead of testing it in its head.

@@ -20,14 +20,13 @@ from pathlib import Path
 from rig import compiled
 
 #: The hot path of an episode (cProfile of a 10 s episode: event loop, stepper, watcher,
-#: delivery, devices, controller, log writer). Left out: rig/bus/node.py, so that every node
-#: class stays a plain Python class (a native base would hide class attributes, such as
-#: ``name`` and ``accepts``, that plain-Python subclasses set, from the compiled code); and
-#: rig/canopen/protocol.py, whose checks of bad values must raise the project's errors
-#: (compiled, a wrong type is refused with a TypeError first) and whose frozen Scaling must
-#: pickle to process workers.
+#: delivery, nodes, devices, controller, log writer). rig/bus/node.py is compiled so that the
+#: node classes are native (their attributes slots, not dicts: 6 % of an episode); Node copies
+#: a plain-Python subclass's class attributes into its slots. Left out: rig/canopen/protocol.py,
+#: whose checks of bad values must raise the project's errors (compiled, a wrong type is
+#: refused with a TypeError first) and whose frozen Scaling must pickle to process workers.
 MODULES = (
-    "cosim/virtual/master.py", "cosim/virtual/bus.py", "cosim/virtual/watch.py",
+    "cosim/virtual/master.py", "rig/bus/node.py", "cosim/virtual/bus.py", "cosim/virtual/watch.py",
     "cosim/plant/stepper.py", "cosim/devices/nodes.py", "cosim/devices/canopen_slave.py",
     "rig/bus/delivery.py", "rig/control/controller.py", "rig/control/supervision.py",
     "rig/canopen/supervision.py", "rig/canopen/cia402.py", "rig/logs/writer.py",

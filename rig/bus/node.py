@@ -25,7 +25,9 @@ Acceptance keys: a standard (11-bit) frame's key is its ID, an extended (29-bit)
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from typing import Protocol
+from typing import Final, Protocol
+
+from mypy_extensions import mypyc_attr
 
 from rig.bus.frames import Frame
 from rig.errors import ProtocolError
@@ -37,6 +39,8 @@ EXTENDED = 1 << 31
 PLANT_SIDE_NODES = frozenset({"drive", "encoder_lower", "encoder_upper"})
 #: The nodes of the control side (rig.realtime.control_side): the controller and the NMT master.
 CONTROL_SIDE_NODES = frozenset({"controller", "nmt_master"})
+_DEFAULT_NAME: Final = "node"
+_NO_KEYS: Final[frozenset[int]] = frozenset()
 
 
 def frame_key(frame: Frame) -> int:
@@ -69,6 +73,7 @@ class NodePort(Protocol):
         """Log a discrete event (a rejected frame, a safe stop, an injected fault) now."""
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)  # compiled: see rig.compiled
 class Node:
     """Base class. Subclasses set ``name`` and ``accepts`` and override the handlers they need.
 
@@ -79,11 +84,26 @@ class Node:
     PDOs are synchronous, CiA 301 RTR-requested PDOs are not supported).
     """
 
-    name: str = "node"
-    accepts: frozenset[int] = frozenset()
-    remote_ok: frozenset[int] = frozenset()
+    name: str = _DEFAULT_NAME
+    accepts: frozenset[int] = _NO_KEYS
+    remote_ok: frozenset[int] = _NO_KEYS
 
     def __init__(self) -> None:
+        # Compiled, these three are slots of the instance, which the class attributes of a
+        # plain-Python subclass (``name = "x"``) do not reach: copy those in (a compiled
+        # class's are descriptors; Node's own defaults are left, so that a value a subclass
+        # set before calling this stays).
+        # getattr: Any, so that mypyc does not take the class's value for a str (B009 off).
+        cls = type(self)
+        name = getattr(cls, "name")  # noqa: B009
+        accepts = getattr(cls, "accepts")  # noqa: B009
+        remote_ok = getattr(cls, "remote_ok")  # noqa: B009
+        if isinstance(name, str) and name is not _DEFAULT_NAME:
+            self.name = name
+        if isinstance(accepts, frozenset) and accepts is not _NO_KEYS:
+            self.accepts = accepts
+        if isinstance(remote_ok, frozenset) and remote_ok is not _NO_KEYS:
+            self.remote_ok = remote_ok
         self._port: NodePort | None = None
         #: Frames refused, by reason (``ProtocolError.reason``, or "remote frame").
         self.rejected: dict[str, int] = {}

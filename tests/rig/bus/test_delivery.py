@@ -31,3 +31,27 @@ def test_29_bit_and_11_bit_identifiers_never_match() -> None:
     delivery.deliver(Frame(0x201, bytes(4), is_extended=True), "x", 1)
     assert node.got == []
     assert delivery.receivers(Frame(0x201, bytes(4))) == (node,)
+
+
+class _ClassNamed(Node):
+    name = "by_class"
+    accepts = frozenset({0x181})
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.got: list[int] = []
+
+    def on_frame(self, frame: Frame, now_ns: int) -> None:
+        self.got.append(frame.can_id)
+
+
+def test_a_node_named_by_class_attributes_is_delivered_to_and_named() -> None:
+    # Compiled (rig.compiled), Node's attributes are slots that a plain-Python subclass's
+    # class attributes do not reach unless Node copies them in.
+    node = _ClassNamed()
+    delivery = Delivery([node])
+    assert delivery.receivers(Frame(0x181, b"")) == (node,)
+    assert delivery.deliver(Frame(0x181, b""), "other", 3)
+    assert node.got == [0x181]
+    delivery.deliver(Frame(0x181, b""), "by_class", 4)  # its own frame: not to it
+    assert node.got == [0x181]
