@@ -213,7 +213,8 @@ class SimulatedDrive(_CanOpenDevice):
             # 0x1600 mapping: controlword, then target torque (device_od.wire_drive's hooks)
             if self.receive_rpdo(cid, frame.data):
                 self.commands += 1
-                self.applied[frame.data] += 1
+                applied = self.applied
+                applied[frame.data] = applied.get(frame.data, 0) + 1  # as ControllerNode.sent
                 self._rpdo_watch.seen(now_ns)
         elif cid == _CONTROLLER_HB:
             decode_heartbeat_state(frame.data)  # a corrupted one is refused, not "alive"

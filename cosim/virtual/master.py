@@ -75,6 +75,9 @@ class _Port:
         if self._master.log is not None:
             self._master.log.signals(topic, self._master.now, values)
 
+    def recording(self) -> bool:
+        return self._master.log is not None
+
     def event(self, source: str, kind: str, fields: Mapping[str, object]) -> None:
         self._master.event(source, kind, fields)
 

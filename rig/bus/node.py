@@ -69,6 +69,10 @@ class NodePort(Protocol):
     def record(self, topic: str, values: Mapping[str, float]) -> None:
         """Log decoded signals under ``topic`` at the current time."""
 
+    def recording(self) -> bool:
+        """Whether ``record`` keeps anything (a log is open): a node need not build the
+        signals of a run that keeps none."""
+
     def event(self, source: str, kind: str, fields: Mapping[str, object]) -> None:
         """Log a discrete event (a rejected frame, a safe stop, an injected fault) now."""
 
@@ -185,6 +189,9 @@ class _HookedPort:
 
     def record(self, topic: str, values: Mapping[str, float]) -> None:
         self._inner.record(topic, values)
+
+    def recording(self) -> bool:
+        return self._inner.recording()
 
     def event(self, source: str, kind: str, fields: Mapping[str, object]) -> None:
         self._inner.event(source, kind, fields)

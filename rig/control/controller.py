@@ -160,7 +160,8 @@ class ControllerNode(Node):
         self._controlword = controlword
         self.commands += 1
         data = encode_rpdo1(controlword, torque_permille)
-        self.sent[data] += 1
+        sent = self.sent
+        sent[data] = sent.get(data, 0) + 1  # not +=: Counter's __missing__ is Python
         self.port.send(Frame(int(CobId.DRIVE_RPDO1), data))
 
     @property
@@ -207,9 +208,11 @@ class ControllerNode(Node):
             force = limit if force > 0 else -limit
             self.saturated += 1
         self._send_command(self._controlword, self._to_torque(force))
-        self.port.record("/controller/command", {
-            **dict(zip(STATE_NAMES, x, strict=True)), "force_n": force,
-            "enabled": float(enabled)})
+        port = self.port
+        if port.recording():
+            port.record("/controller/command", {
+                **dict(zip(STATE_NAMES, x, strict=True)), "force_n": force,
+                "enabled": float(enabled)})
         self.command_sent(force)
 
     # --- extension points for other control laws (rig.control.predictor) -------------

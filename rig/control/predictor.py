@@ -89,7 +89,9 @@ class PredictorControllerNode(ControllerNode):
     def feedback_state(self, measured: tuple[float, ...]) -> tuple[float, ...]:
         """The predicted state at the time the command being computed takes effect."""
         self.measured = measured
-        self.port.record("/controller/measured", dict(zip(STATE_NAMES, measured, strict=True)))
+        if self.port.recording():
+            self.port.record("/controller/measured",
+                             dict(zip(STATE_NAMES, measured, strict=True)))
         return tuple(float(v) for v in self.prediction(np.asarray(measured), self._in_flight))
 
     def command_sent(self, force_n: float) -> None:

@@ -156,6 +156,9 @@ class _Port:
         if log is not None:  # at the time of the event being handled
             log.signals(topic, self._runner.event_ns, values)
 
+    def recording(self) -> bool:
+        return self._runner.log is not None
+
     def event(self, source: str, kind: str, fields: Mapping[str, object]) -> None:
         events = self._runner.events
         if events is not None:

@@ -79,6 +79,9 @@ class CapturePort:
     def record(self, topic: str, values: Mapping[str, float]) -> None:
         """Signals are not compared: the frames carry what the node decided."""
 
+    def recording(self) -> bool:
+        return False
+
     def event(self, source: str, kind: str, fields: Mapping[str, object]) -> None:
         """Events are not compared either."""
 
