@@ -235,11 +235,11 @@ class _Restart(Node):
     name = "resim_restart"
     accepts = frozenset({_SYNC})
 
-    def __init__(self, master: VirtualTimeMaster, plant: Plant, params: PlantParams,
+    def __init__(self, master: VirtualTimeMaster, params: PlantParams,
                  rig: RigConfig, devices: Sequence[SimulatedDrive | SimulatedEncoder],
                  logged: _LoggedFeedback, horizon_ns: int) -> None:
         super().__init__()
-        self._master, self._plant, self._params, self._rig = master, plant, params, rig
+        self._master, self._params, self._rig = master, params, rig
         self._devices, self._logged = devices, logged
         self._horizon = horizon_ns
         self._next = 0  # the earliest time of the next restart
@@ -261,8 +261,7 @@ class _Restart(Node):
                 return  # a logged frame that does not decode: compared (and counted) later
         _, position, velocity, _, lower, lower_s, upper, upper_s = raw
         state = self._rig.feedback_state(position, velocity, lower, lower_s, upper, upper_s)
-        self._master.plant_state()  # the plant is at this instant ...
-        self._plant.start(self._params, state)  # ... and goes on from the logged state
+        self._master.restart_plant(self._params, state)  # goes on from the logged state
         self.restarted_ns = now_ns
         self.restarts += 1
         self._next = now_ns + self._horizon
@@ -389,7 +388,7 @@ def resimulate_feedback(path: PathLike, *, plant: Plant | None = None,
         devices: list[SimulatedDrive | SimulatedEncoder] = [
             SimulatedDrive(rig, master), SimulatedEncoder(rig, master, upper=False, sim=sim),
             SimulatedEncoder(rig, master, upper=True, sim=sim)]
-        restart = _Restart(master, plant, params, rig, devices, logged, horizon_ns)
+        restart = _Restart(master, params, rig, devices, logged, horizon_ns)
         compare = _Compare(logged, restart, signals)
         # the restart sees each SYNC before the devices; what they send goes nowhere
         master.add_nodes([restart, *(Interposed(d, compare.tap) for d in devices)])

@@ -31,6 +31,7 @@ from rig.bus.node import Node
 from rig.errors import ConfigError
 from rig.logs.events import EventLog
 from rig.logs.writer import RunLogWriter
+from rig.plant_params import PlantParams
 from rig.rig_config import RigConfig
 
 __all__ = ["RunStats", "StepObserver", "VirtualTimeMaster"]
@@ -106,6 +107,10 @@ class VirtualTimeMaster:
         # Steps the FMU to exactly t_ns: whole grid steps, then the part step to t_ns; before
         # the plant starts, nothing (the plant waits at its start state).
         self._advance_plant: Callable[[int], None] = lambda t_ns: None
+        # The state at _state_ns: the drive and both encoders sample at each SYNC, and the
+        # plant cannot move while the clock stands (a force set now acts after now).
+        self._state_ns = -1
+        self._state: tuple[float, float, float, float, float, float] = (0.0,) * 6
         self.stats = RunStats()
 
     # --- set-up ---------------------------------------------------------------------------
@@ -154,8 +159,18 @@ class VirtualTimeMaster:
 
     # --- PlantAccess for the plant-side nodes ----------------------------------------------
     def plant_state(self) -> tuple[float, float, float, float, float, float]:
+        now = self.now
+        if now != self._state_ns or self._stepper is None:
+            self._advance_plant(now)
+            self._state, self._state_ns = self.plant.state(), now
+        return self._state
+
+    def restart_plant(self, params: PlantParams, state: Sequence[float]) -> None:
+        """Step the plant to now, then start it again from ``state`` (a re-simulation's
+        restart from logged feedback): what the devices sample from now on."""
         self._advance_plant(self.now)
-        return self.plant.state()
+        self.plant.start(params, state)
+        self._state_ns = -1
 
     def set_force(self, force_n: float) -> None:
         self._advance_plant(self.now)

@@ -209,3 +209,18 @@ def test_drive_quick_stops_when_the_controller_heartbeat_stops(rig_plant: Plant,
     assert drive.summary()["heartbeat_lost"] and not drive.power.torque_enabled
     forces = [m["force_n"] for t, m in read_topic(log, "/plant/state") if t > emcy[0].tx_ns]
     assert forces and all(f == 0.0 for f in forces)
+
+
+def test_the_state_sampled_at_an_instant_follows_a_restart_at_that_instant(
+        rig_plant: Plant) -> None:
+    # The master keeps the state of the current instant for the devices that sample it at one
+    # SYNC; a re-simulation's restart at that instant must not leave them the old one.
+    cfg = EpisodeConfig(controller=CONTROLLER, duration_s=1.0)
+    rig_plant.start(cfg.params, cfg.initial_state())
+    master = VirtualTimeMaster(rig_plant, cfg.rig, cfg.sim)
+    master.run(3_000_000)
+    before = master.plant_state()
+    assert before == rig_plant.state() and before != tuple(cfg.initial_state())
+    restart = (0.01, 0.02, -0.03, 0.0, 0.1, -0.1)
+    master.restart_plant(cfg.params, restart)
+    assert master.plant_state() == restart
