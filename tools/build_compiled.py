@@ -19,18 +19,18 @@ from pathlib import Path
 
 from rig import compiled
 
-#: The hot path of an episode (cProfile of a 10 s episode: event loop, stepper, watcher,
-#: delivery, nodes, devices, controller, log writer). rig/bus/node.py is compiled so that the
-#: node classes are native (their attributes slots, not dicts: 6 % of an episode); Node copies
-#: a plain-Python subclass's class attributes into its slots. Left out: rig/canopen/protocol.py,
-#: whose checks of bad values must raise the project's errors (compiled, a wrong type is
-#: refused with a TypeError first) and whose frozen Scaling must pickle to process workers.
+#: The hot path of an episode (cProfile and callgrind of a 10 s episode: event loop, stepper,
+#: watcher, delivery, nodes, devices, codecs and scaling, controller, log writer).
+#: rig/bus/node.py is compiled so that the node classes are native (their attributes slots,
+#: not dicts: 6 % of an episode); Node copies a plain-Python subclass's class attributes into
+#: its slots. rig/canopen/protocol.py (9 % of an episode's instructions) keeps Scaling a plain
+#: class (native_class=False), whose checks raise ConfigError and which pickles to workers.
 MODULES = (
-    "cosim/virtual/master.py", "rig/bus/node.py", "cosim/virtual/bus.py", "cosim/virtual/watch.py",
+    "cosim/virtual/master.py", "cosim/virtual/bus.py", "cosim/virtual/watch.py",
     "cosim/plant/stepper.py", "cosim/devices/nodes.py", "cosim/devices/canopen_slave.py",
-    "rig/bus/delivery.py", "rig/control/controller.py", "rig/control/supervision.py",
-    "rig/canopen/supervision.py", "rig/canopen/cia402.py", "rig/logs/writer.py",
-    "rig/logs/foxglove.py",
+    "rig/bus/node.py", "rig/bus/delivery.py", "rig/canopen/protocol.py",
+    "rig/control/controller.py", "rig/control/supervision.py", "rig/canopen/supervision.py",
+    "rig/canopen/cia402.py", "rig/logs/writer.py", "rig/logs/foxglove.py",
 )
 #: C extensions of the build (module, source): thin callers with a ctypes fallback.
 EXTENSIONS = (("cosim.plant._fmucall", "cosim/plant/_fmucall.c"),)

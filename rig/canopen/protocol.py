@@ -30,6 +30,8 @@ from importlib.resources import files
 from pathlib import Path
 from typing import Final
 
+from mypy_extensions import mypyc_attr
+
 from rig.errors import ConfigError, FrameLengthError, ProtocolError
 
 # The package's folder, not this file's: a compiled build of this module lives elsewhere.
@@ -341,6 +343,9 @@ def _to_raw(value: float, lo: int, hi: int, what: str) -> int:
         raise ProtocolError(f"{what}: cannot encode {value!r}") from exc
 
 
+# Compiled (rig.compiled), a plain class still: its checks must raise ConfigError for values of
+# the wrong type (a native class refuses them with a TypeError first), and it pickles.
+@mypyc_attr(native_class=False)
 @dataclass(frozen=True, slots=True)
 class Scaling:
     """Resolution and mechanics that map the bus's raw values to SI units.
@@ -385,7 +390,8 @@ class Scaling:
                 f"Scaling.rated_torque_nm={self.rated_torque_nm!r} does not fit 0x6076 "
                 "(UNSIGNED32 in mN m)"
             )
-        mt = self.max_torque_permille
+        # getattr (Any): compiled, a typed read would refuse a float with a TypeError first
+        mt = getattr(self, "max_torque_permille")  # noqa: B009
         if not _is_int(mt) or not 0 < mt <= _U16_MAX:
             raise ConfigError(
                 f"Scaling.max_torque_permille must be an integer in 1..{_U16_MAX} (0x6072), "

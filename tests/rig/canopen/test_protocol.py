@@ -253,7 +253,6 @@ def test_sync_with_a_counter_byte_is_rejected() -> None:
     [
         (lambda: p.encode_rpdo1(0x10000, 0), "DRIVE_RPDO1"),
         (lambda: p.encode_rpdo1(0, I16[1] + 1), "DRIVE_RPDO1"),
-        (lambda: p.encode_rpdo1(0, 1.5), "DRIVE_RPDO1"),  # type: ignore[arg-type]
         (lambda: p.encode_drive_tpdo1(-1, 0), "DRIVE_TPDO1"),
         (lambda: p.encode_drive_tpdo2(I32[1] + 1, 0), "DRIVE_TPDO2"),
         (lambda: p.encode_encoder_tpdo1(0, I32[0] - 1), "ENC_TPDO1"),
@@ -268,6 +267,13 @@ def test_sync_with_a_counter_byte_is_rejected() -> None:
 def test_unencodable_values_raise_protocol_error(call: Callable[[], bytes], frame: str) -> None:
     with pytest.raises(ProtocolError, match=frame):
         call()
+
+
+def test_a_torque_that_is_no_integer_is_refused() -> None:
+    # Plain Python: struct refuses it (ProtocolError); the compiled build (rig.compiled)
+    # checks the argument's type at the call, before the function runs (TypeError).
+    with pytest.raises((ProtocolError, TypeError)):
+        p.encode_rpdo1(0, 1.5)  # type: ignore[arg-type]
 
 
 def test_error_register_for_codes() -> None:
