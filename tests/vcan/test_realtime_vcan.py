@@ -139,9 +139,15 @@ def test_one_process_with_both_paths_delayed_holds_as_virtual_time_does(
 
 
 def test_one_process_keeps_the_control_period(both_delayed: OneProcessRun) -> None:
-    both = both_delayed.summary["realtime"]["both"]
+    s = both_delayed.summary
+    both = s["realtime"]["both"]
     pacing = both["pacing"]
-    assert pacing["cycles"] > 1990
+    # Every 5 ms grid point of the 10 s (2000, and the first and last SYNC's alignment with the
+    # run's ends: 2002 measured) has its SYNC, or is counted as skipped: a SYNC that woke late
+    # skips the cycles it ran into (the guest's stalls: 0-44 measured).
+    skipped = s["controller"]["syncs_skipped"]
+    assert 2000 <= pacing["cycles"] + skipped <= 2002, (pacing["cycles"], skipped)
+    assert s["controller"]["sync_cycles"] == pacing["cycles"]
     assert pacing["period_jitter"]["p99_s"] < MAX_JITTER_P99_S, pacing["period_jitter"]
     assert both["os_realtime"]["scheduling"] == "SCHED_FIFO 10"
 
