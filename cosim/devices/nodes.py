@@ -158,7 +158,6 @@ class SimulatedDrive(_CanOpenDevice):
         self._torque = 0  # torque actual, per mille
         self._latched: int | None = None  # target waiting for the next SYNC (apply_at_sync)
         self.commands = 0
-        self.checks_skipped = 0  # watchdog checks missed by waking late (real time only)
         self.heartbeat_lost = False
         # Consumers (rig.canopen.supervision), checked every control period by "watchdog".
         period = rig.control_period_ns
@@ -269,12 +268,7 @@ class SimulatedDrive(_CanOpenDevice):
                     self.heartbeat_lost = True
                 since = watch.lost_since_ns if watch.lost_since_ns is not None else now_ns
                 self._safe_stop(f"{what} lost", code, since, now_ns)
-        # As the SYNC producer (ControllerNode): a check that woke late looks at every watch
-        # now, so the checks it ran into are skipped rather than run back to back.
-        period = self.rig.control_period_ns
-        missed = self.port.timer_late_ns() // period
-        self.checks_skipped += missed
-        self.port.arm_timer(now_ns + (missed + 1) * period, "watchdog")
+        self.port.arm_timer(now_ns + self.rig.control_period_ns, "watchdog")
 
     def _safe_stop(self, cause: str, code: int, since_ns: int, now_ns: int) -> None:
         """Take the torque off (quick stop) and send EMCY ``code``, if the torque was on.
@@ -298,7 +292,6 @@ class SimulatedDrive(_CanOpenDevice):
 
     def summary(self) -> dict[str, object]:
         return {"drive_commands": self.commands, "drive_state": self.power.state.name,
-                "watchdog_checks_skipped": self.checks_skipped,
                 "heartbeat_lost": self.heartbeat_lost, "rejected": dict(self.rejected),
                 "emcy_sent": {f"0x{c:04X}": n for c, n in self.emcy_sent.items()},
                 "safe_stops": list(self.safe_stops),

@@ -25,7 +25,6 @@ import pytest
 from can.interfaces.virtual import VirtualBus
 from rig_run import CONTROLLER, THETA1_AGREEMENT_DEG, real_vs_virtual_theta1
 
-from cosim.devices.nodes import SimulatedDrive
 from cosim.plant.resim import resimulate_plant
 from cosim.realtime.episode import run_realtime_episode
 from cosim.sim_config import SimConfig
@@ -829,37 +828,3 @@ def test_faults_reach_the_one_process_real_time_run(tmp_path: Path,
     assert len(spoofed) == 10 and {tf.frame.can_id for tf in spoofed} == {0x201}
     # the drive was Operational all along: it applied every one, and they are reported
     assert summary["safety"]["forged_commands"] == 10
-
-
-class _StillPlant:
-    """A plant at rest (the drive's PlantAccess): what the watchdog test's drive samples."""
-
-    def plant_state(self) -> tuple[float, float, float, float, float, float]:
-        return (0.0,) * 6
-
-    def set_force(self, force_n: float) -> None:
-        pass
-
-    def at_limit(self) -> bool:
-        return False
-
-
-@pytest.mark.realtime
-def test_a_drive_watchdog_that_woke_late_skips_the_missed_checks(tmp_path: Path) -> None:
-    # as the SYNC producer: the check due during the 12 ms late wake-up runs once, late, then
-    # goes on at the next grid point; before, the missed checks ran back to back, each one
-    # an overrun of its own
-    log_path = tmp_path / "watchdog.mcap"
-    rig = RigConfig()
-    with _OversleepingBus(f"wd{os.getpid()}") as can_bus, RunLogWriter(log_path) as log:
-        clock = RunClock()
-        drive = SimulatedDrive(rig, _StillPlant())
-        runner = RealTimeRunner(can_bus, [drive], rig=rig, clock=clock, log=log,
-                                period_tag="watchdog")
-        runner.run(clock.now_ns() + 60 * MS)
-    events = [m for _, m in read_topic(log_path, "/events") if m["kind"] == "overrun"]
-    late = [e for e in events if e["late_ns"] >= rig.control_period_ns]
-    assert late and drive.checks_skipped == sum(
-        e["late_ns"] // rig.control_period_ns for e in late) >= 2, events
-    assert drive.summary()["watchdog_checks_skipped"] == drive.checks_skipped
-    assert len(late) == 1, events  # one late check, none behind it
