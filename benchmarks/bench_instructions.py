@@ -26,8 +26,8 @@ HERE = Path(__file__).resolve().parent.parent
 RUN_SYMBOL = "CPyDef_master___VirtualTimeMaster___run"
 
 
-def episodes(count: int, logged: bool) -> None:
-    """The child: ``count`` episodes, as bench_rig runs them."""
+def run_episodes(n: int, logged: bool) -> None:
+    """The child: ``n`` episodes, as bench_rig runs them."""
     from cosim.plant.fmu_plant import Plant
     from cosim.virtual.episode import EpisodeConfig, run_episode
     from rig import compiled
@@ -42,7 +42,7 @@ def episodes(count: int, logged: bool) -> None:
     cfg = EpisodeConfig(controller=ControllerConfig(gains=tuple(gains.as_list())),
                         duration_s=10.0)
     with Plant() as plant, tempfile.TemporaryDirectory() as tmp:
-        for _ in range(count):
+        for _ in range(n):
             run_episode(cfg, plant=plant, log_path=Path(tmp) / "e.mcap" if logged else None)
 
 
@@ -61,8 +61,9 @@ def count(tree: Path, n: int, logged: bool) -> float:
         if done.returncode != 0:
             sys.exit(f"the episodes under valgrind failed in {tree}:\n{done.stderr[-2000:]}")
         found = re.search(r"^(?:summary|totals): (\d+)", out.read_text(), re.MULTILINE)
-        if found is None:
-            sys.exit(f"callgrind wrote no totals for {tree}")
+        if found is None or int(found.group(1)) == 0:
+            sys.exit(f"callgrind counted nothing inside {RUN_SYMBOL} for {tree}: is its "
+                     "compiled build there?")
         return int(found.group(1)) / n
 
 
@@ -74,7 +75,7 @@ def main() -> None:
     ap.add_argument("--child", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child is not None:
-        episodes(args.child, args.logged)
+        run_episodes(args.child, args.logged)
         return
     if args.episodes < 1:
         ap.error("--episodes must be at least 1")

@@ -18,10 +18,14 @@ no plain-Python subclass) unless they derive from a plain Python class; a compil
 that others subclass in plain Python says ``@mypyc_attr(allow_interpreted_subclasses=True)``,
 and since compiled code reads a native attribute from the instance's slot, a plain-Python
 subclass's class attribute of the same name is invisible to it (``rig.bus.node.Node`` copies
-``name`` and ``accepts`` into the slots for that reason). Typed arguments are checked
-(a wrong type is a TypeError): modules whose bad-input checks must raise the project's errors
-stay Python. A value narrowed by a test (``x.a is None``) stays narrowed across calls for
-mypyc, so a loop re-reads what a call may have changed instead of testing it in its head.
+``name``, ``accepts`` and ``remote_ok`` into the slots for that reason). Typed arguments are
+checked at a call from plain Python (a wrong type is a TypeError before the function runs):
+a class whose checks of bad values must raise the project's errors stays a plain class
+(``mypyc_attr(native_class=False)``, as ``rig.canopen.protocol.Scaling``), and the codecs of
+``rig.canopen.protocol`` take ``bytes`` (what every frame carries: ``Frame.from_message``,
+the log reader), for which they raise only ProtocolError. A value narrowed by a test
+(``x.a is None``) stays narrowed across calls for mypyc, so a loop re-reads what a call may
+have changed instead of testing it in its head.
 
 ``DIP_RIG_PURE_PYTHON=1`` in the environment leaves the build unused (the tests compare the
 two bit for bit). :func:`active` says which build, if any, this process loaded from.

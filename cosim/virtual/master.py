@@ -145,6 +145,7 @@ class VirtualTimeMaster:
         stepper.force = self._force
         self._stepper = stepper
         self._advance_plant = stepper.advance
+        self._state_ns = -1  # (a bring-up may have sampled the plant at this instant)
         self.stats.plant_start_ns = self.now
         return stepper
 
@@ -166,8 +167,9 @@ class VirtualTimeMaster:
         return self._state
 
     def restart_plant(self, params: PlantParams, state: Sequence[float]) -> None:
-        """Step the plant to now, then start it again from ``state`` (a re-simulation's
-        restart from logged feedback): what the devices sample from now on."""
+        """Step the plant to now, then start it again from ``state`` ([x, theta1, theta2, dx,
+        dtheta1, dtheta2] in m, rad, m/s, rad/s: a re-simulation's restart from logged
+        feedback): what the devices sample from now on."""
         self._advance_plant(self.now)
         self.plant.start(params, state)
         self._state_ns = -1

@@ -25,7 +25,7 @@ Acceptance keys: a standard (11-bit) frame's key is its ID, an extended (29-bit)
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from typing import Final, Protocol
+from typing import Any, Final, Protocol
 
 from mypy_extensions import mypyc_attr
 
@@ -81,6 +81,10 @@ class NodePort(Protocol):
 class Node:
     """Base class. Subclasses set ``name`` and ``accepts`` and override the handlers they need.
 
+    They set them either as class attributes (a str, frozensets) or on the instance, not both:
+    compiled (rig.compiled), the instance's slots are what the runners read, and an instance
+    assignment in a class that has its own class attribute of that name goes elsewhere.
+
     ``accepts`` is the set of acceptance keys (:func:`frame_key`: 11-bit IDs as they are) the
     node wants (its receive filter); the runner delivers nothing else, which is both the CAN
     controller's acceptance filter and the hot path's shortcut. ``remote_ok`` is the subset on
@@ -94,19 +98,17 @@ class Node:
 
     def __init__(self) -> None:
         # Compiled, these three are slots of the instance, which the class attributes of a
-        # plain-Python subclass (``name = "x"``) do not reach: copy those in (a compiled
-        # class's are descriptors; Node's own defaults are left, so that a value a subclass
-        # set before calling this stays).
-        # getattr: Any, so that mypyc does not take the class's value for a str (B009 off).
+        # plain-Python subclass (``name = "x"``) do not reach: copy those in (Node's own
+        # defaults are left, so that a value a subclass set before calling this stays).
         cls = type(self)
-        name = getattr(cls, "name")  # noqa: B009
-        accepts = getattr(cls, "accepts")  # noqa: B009
-        remote_ok = getattr(cls, "remote_ok")  # noqa: B009
-        if isinstance(name, str) and name is not _DEFAULT_NAME:
+        name = _class_value(cls, "name", str)
+        if name is not None and name is not _DEFAULT_NAME:
             self.name = name
-        if isinstance(accepts, frozenset) and accepts is not _NO_KEYS:
+        accepts = _class_value(cls, "accepts", frozenset)
+        if accepts is not None and accepts is not _NO_KEYS:
             self.accepts = accepts
-        if isinstance(remote_ok, frozenset) and remote_ok is not _NO_KEYS:
+        remote_ok = _class_value(cls, "remote_ok", frozenset)
+        if remote_ok is not None and remote_ok is not _NO_KEYS:
             self.remote_ok = remote_ok
         self._port: NodePort | None = None
         #: Frames refused, by reason (``ProtocolError.reason``, or "remote frame").
@@ -160,6 +162,18 @@ class Node:
     def summary(self) -> dict[str, object]:
         """Counters worth reporting after the run (by default the frames refused)."""
         return {"rejected": dict(self.rejected)}
+
+
+def _class_value(cls: type, attr: str, kind: type) -> Any:
+    """``cls.attr`` if a class attribute sets it (of type ``kind``, else TypeError), None if
+    it is a compiled class's slot (a descriptor)."""
+    value = getattr(cls, attr)
+    if hasattr(type(value), "__get__"):
+        return None
+    if not isinstance(value, kind):
+        raise TypeError(f"{cls.__name__}.{attr} must be a {kind.__name__}, "
+                        f"not {type(value).__name__}")
+    return value
 
 
 #: What a layer between a node and the bus does with a frame the node sends: given the frame

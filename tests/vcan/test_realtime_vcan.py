@@ -147,6 +147,7 @@ def test_one_process_keeps_the_control_period(both_delayed: OneProcessRun) -> No
     # skips the cycles it ran into (the guest's stalls: 0-44 measured).
     skipped = s["controller"]["syncs_skipped"]
     assert 2000 <= pacing["cycles"] + skipped <= 2002, (pacing["cycles"], skipped)
+    assert skipped <= 50, skipped  # 2.5 % of the run lost to stalls
     assert s["controller"]["sync_cycles"] == pacing["cycles"]
     assert pacing["period_jitter"]["p99_s"] < MAX_JITTER_P99_S, pacing["period_jitter"]
     assert both["os_realtime"]["scheduling"] == "SCHED_FIFO 10"

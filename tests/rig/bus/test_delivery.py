@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from rig.bus.delivery import Delivery
 from rig.bus.frames import Frame
 from rig.bus.node import Node
@@ -55,3 +57,11 @@ def test_a_node_named_by_class_attributes_is_delivered_to_and_named() -> None:
     assert node.got == [0x181]
     delivery.deliver(Frame(0x181, b""), "by_class", 4)  # its own frame: not to it
     assert node.got == [0x181]
+
+
+def test_a_class_attribute_of_the_wrong_type_is_refused_at_construction() -> None:
+    class _SetAccepts(Node):
+        accepts = {0x181}  # type: ignore[assignment]  # noqa: RUF012  (a set: compiled, lost)
+
+    with pytest.raises(TypeError, match="accepts must be a frozenset"):
+        _SetAccepts()

@@ -13,6 +13,7 @@ from typing import Any
 import cantools
 import pytest
 
+from rig import compiled
 from rig.canopen import protocol as p
 from rig.errors import ConfigError, ProtocolError
 
@@ -272,7 +273,8 @@ def test_unencodable_values_raise_protocol_error(call: Callable[[], bytes], fram
 def test_a_torque_that_is_no_integer_is_refused() -> None:
     # Plain Python: struct refuses it (ProtocolError); the compiled build (rig.compiled)
     # checks the argument's type at the call, before the function runs (TypeError).
-    with pytest.raises((ProtocolError, TypeError)):
+    compiled_here = "rig.canopen.protocol" in compiled.compiled_modules()
+    with pytest.raises(TypeError if compiled_here else ProtocolError):
         p.encode_rpdo1(0, 1.5)  # type: ignore[arg-type]
 
 
