@@ -27,20 +27,17 @@ RUN_SYMBOL = "CPyDef_master___VirtualTimeMaster___run"
 
 
 def run_episodes(n: int, logged: bool) -> None:
-    """The child: ``n`` episodes, as bench_rig runs them."""
+    """The child: ``n`` episodes of bench_rig's."""
+    from bench_rig import episode_config
+
     from cosim.plant.fmu_plant import Plant
-    from cosim.virtual.episode import EpisodeConfig, run_episode
+    from cosim.virtual.episode import run_episode
     from rig import compiled
-    from rig.control.design import lqr_gains
-    from rig.control.linear_model import LinearModel
-    from rig.rig_config import ControllerConfig
 
     if not compiled.active():
         sys.exit(f"no compiled build of {compiled.ROOT}'s sources: run tools/build_compiled.py "
                  "there")
-    gains = lqr_gains(LinearModel.upright())
-    cfg = EpisodeConfig(controller=ControllerConfig(gains=tuple(gains.as_list())),
-                        duration_s=10.0)
+    cfg = episode_config()
     with Plant() as plant, tempfile.TemporaryDirectory() as tmp:
         for _ in range(n):
             run_episode(cfg, plant=plant, log_path=Path(tmp) / "e.mcap" if logged else None)

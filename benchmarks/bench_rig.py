@@ -36,11 +36,16 @@ from rig.rig_config import ControllerConfig
 DURATION_S = 10.0
 
 
+def episode_config() -> EpisodeConfig:
+    """The benchmarked episode: LQR, the default rig, DURATION_S from the 3 degree tilt."""
+    gains = lqr_gains(LinearModel.upright())
+    return EpisodeConfig(controller=ControllerConfig(gains=tuple(gains.as_list())),
+                         duration_s=DURATION_S)
+
+
 def main() -> None:
     plant = Plant()
-    gains = lqr_gains(LinearModel.upright())
-    cfg = EpisodeConfig(controller=ControllerConfig(gains=tuple(gains.as_list())),
-                        duration_s=DURATION_S)
+    cfg = episode_config()
     x0 = cfg.initial_state()
     steps = round(DURATION_S / (plant.step_ns * 1e-9))
 

@@ -161,7 +161,7 @@ class VirtualTimeMaster:
     # --- PlantAccess for the plant-side nodes ----------------------------------------------
     def plant_state(self) -> tuple[float, float, float, float, float, float]:
         now = self.now
-        if now != self._state_ns or self._stepper is None:
+        if now != self._state_ns:
             self._advance_plant(now)
             self._state, self._state_ns = self.plant.state(), now
         return self._state

@@ -50,6 +50,7 @@ _OPERATION_ENABLED_MASK, _OPERATION_ENABLED = STATUSWORD_PATTERNS[State.OPERATIO
 _ALL_FEEDBACK = 0b1111
 _SYNC = Frame(int(CobId.SYNC), encode_sync())
 _DRIVE_TPDO1, _DRIVE_TPDO2 = int(CobId.DRIVE_TPDO1), int(CobId.DRIVE_TPDO2)
+_DRIVE_RPDO1 = int(CobId.DRIVE_RPDO1)
 _ENC_LOWER, _ENC_UPPER = int(CobId.ENC_LOWER_TPDO1), int(CobId.ENC_UPPER_TPDO1)
 _EMCY_IDS = frozenset({int(CobId.DRIVE_EMCY), int(CobId.ENC_LOWER_EMCY),
                        int(CobId.ENC_UPPER_EMCY)})
@@ -162,7 +163,7 @@ class ControllerNode(Node):
         data = encode_rpdo1(controlword, torque_permille)
         sent = self.sent
         sent[data] = sent.get(data, 0) + 1  # not +=: Counter's __missing__ is Python
-        self.port.send(Frame(int(CobId.DRIVE_RPDO1), data))
+        self.port.send(Frame(_DRIVE_RPDO1, data))
 
     @property
     def cycles(self) -> int:

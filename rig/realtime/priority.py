@@ -34,6 +34,8 @@ def drive_priority(control_priority: int) -> int:
     side's timers fired up to 0.96 s late while the control side started up and brought the
     devices up."""
     return 0 if control_priority == 0 else min(control_priority + 1, 99)
+
+
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 
 

@@ -50,14 +50,14 @@ PathLike = str | os.PathLike[str]
 class CapturePort:
     """A NodePort on a virtual clock that keeps what the node sends (``sent``)."""
 
-    def __init__(self, sender: str) -> None:
+    def __init__(self, sender: str, late: LateTimers | None = None) -> None:
         self.sender = sender
         self.now = 0
         self.sent: list[TimedFrame] = []
         self._timers: list[tuple[int, int, str]] = []
         self._seq = 0
         #: (tag, due ns) -> how late the runner fired that timer (its overrun events)
-        self.late: LateTimers = {}
+        self.late: LateTimers = late or {}
         self._late_now = 0
 
     def send(self, frame: Frame) -> None:
@@ -232,8 +232,7 @@ def resimulate_node(node: Node, frames: Iterable[TimedFrame], path: PathLike = "
     A frame in ``handled`` goes as its runner handled it: after the node's timers due up to
     the one the runner fired before it, though its rx time is earlier, or not at all. A timer
     in ``late`` (:func:`runner_order`) fires as late as its runner said it did."""
-    port = CapturePort(node.name)
-    port.late = late or {}
+    port = CapturePort(node.name, late)
     node.attach(port)
     recorded: list[TimedFrame] = []
     fed = last_rx = longest = 0
