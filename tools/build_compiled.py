@@ -26,8 +26,9 @@ from rig import compiled
 #: its slots. rig/canopen/protocol.py (9 % of an episode's instructions) keeps Scaling a plain
 #: class (native_class=False), whose checks raise ConfigError and which pickles to workers.
 MODULES = (
-    "cosim/virtual/master.py", "cosim/virtual/bus.py", "cosim/virtual/watch.py",
-    "cosim/plant/stepper.py", "cosim/devices/nodes.py", "cosim/devices/canopen_slave.py",
+    "cosim/virtual/master.py", "cosim/virtual/event_queue.py", "cosim/virtual/bus.py",
+    "cosim/virtual/watch.py", "cosim/plant/stepper.py", "cosim/devices/nodes.py",
+    "cosim/devices/canopen_slave.py",
     "rig/bus/node.py", "rig/bus/delivery.py", "rig/canopen/protocol.py",
     "rig/control/controller.py", "rig/control/supervision.py", "rig/canopen/supervision.py",
     "rig/canopen/cia402.py", "rig/logs/writer.py", "rig/logs/foxglove.py",

@@ -75,7 +75,7 @@ class FrameFeed:
     def next(self) -> None:
         for tf in self._frames:
             if tf.frame.can_id in self._wanted:
-                self._master.schedule(tf.rx_ns, 0, self._deliver, tf)
+                self._master.schedule(tf.rx_ns, self._deliver, tf)
                 return
 
     def _deliver(self, tf: TimedFrame) -> None:

@@ -14,9 +14,10 @@ master's queue: ``arbitrate_at`` says when the bus next arbitrates, and the mast
 
 from __future__ import annotations
 
-import heapq
 import random
 from collections.abc import Callable
+
+from mypy_extensions import i64
 
 from rig.bus.frames import Frame
 from rig.bus.wire_timing import transmission_table
@@ -25,15 +26,29 @@ from rig.rig_config import RigConfig
 Deliver = Callable[[Frame, str, int, int], None]  # frame, sender, tx_ns, rx_ns
 
 
+class _Waiting:
+    """A frame queued for the bus by ``sender`` at ``queued_ns``; ``seq`` orders the queued."""
+
+    __slots__ = ("can_id", "frame", "queued_ns", "sender", "seq")
+
+    def __init__(self, can_id: i64, seq: i64, frame: Frame, sender: str, queued_ns: int) -> None:
+        self.can_id = can_id
+        self.seq = seq
+        self.frame = frame
+        self.sender = sender
+        self.queued_ns = queued_ns
+
+
 class VirtualCanBus:
-    """The wire. ``schedule(t, order, fn, *args)`` is the master's event queue: at time t it
+    """The wire. ``schedule(t, fn, *args)`` is the master's event queue: at time t it
     calls ``fn(*args)``. ``arbitrate_at`` (ns, or None) is the next arbitration."""
 
     def __init__(self, rig: RigConfig, schedule: Callable[..., None]) -> None:
         self.rig = rig
         self._schedule = schedule
-        self._waiting: list[tuple[int, int, Frame, str, int]] = []  # heap: id, seq, ...
-        self._seq = 0
+        # in arbitration order, (id, seq): a few frames at most, so a sorted list
+        self._waiting: list[_Waiting] = []
+        self._seq: i64 = 0
         self._busy_until = 0
         self.arbitrate_at: int | None = None
         self._jitter = rig.latency_jitter_ns
@@ -55,7 +70,11 @@ class VirtualCanBus:
         """A node queues a frame at ``now_ns``."""
         self._seq += 1
         waiting = self._waiting
-        heapq.heappush(waiting, (frame.can_id, self._seq, frame, sender, now_ns))
+        can_id: i64 = frame.can_id
+        pos = len(waiting)  # after every frame of a lower or the same ID (queued earlier)
+        while pos > 0 and waiting[pos - 1].can_id > can_id:
+            pos -= 1
+        waiting.insert(pos, _Waiting(can_id, self._seq, frame, sender, now_ns))
         if len(waiting) > self.max_queue:
             self.max_queue = len(waiting)
         if self.arbitrate_at is None:
@@ -63,7 +82,8 @@ class VirtualCanBus:
 
     def arbitrate(self, now_ns: int) -> None:
         """The bus is idle at now_ns: the lowest waiting ID takes it; deliver after the wire."""
-        _, _, frame, sender, tx_ns = heapq.heappop(self._waiting)
+        first = self._waiting.pop(0)
+        frame, sender, tx_ns = first.frame, first.sender, first.queued_ns
         end = now_ns + self._tx_ns[len(frame.data), frame.is_extended]
         self._busy_until = end
         self.busy_ns += end - now_ns
@@ -73,5 +93,5 @@ class VirtualCanBus:
             latency = self.latency_of(frame.can_id)
         if self._jitter:
             latency += self._rng.randint(0, self._jitter)
-        self._schedule(end + latency, 0, self.deliver, frame, sender, tx_ns, end + latency)
+        self._schedule(end + latency, self.deliver, frame, sender, tx_ns, end + latency)
         self.arbitrate_at = end if self._waiting else None

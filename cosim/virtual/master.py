@@ -1,7 +1,8 @@
 """The co-simulation master in virtual time: one event order for plant, nodes and bus.
 
-Time is an integer count of nanoseconds. Events (frame deliveries, node timers, bus
-arbitration) wait in one heap ordered by (time, order, sequence); the plant FMU steps on its
+Time is an integer count of nanoseconds. Events (frame deliveries, node timers) wait in one
+queue (cosim.virtual.event_queue) in (time, sequence) order, and the bus arbitrates when every
+event up to the instant of its arbitration has run; the plant FMU steps on its
 communication grid and, when a plant-side node acts between grid points (a SYNC that samples
 the sensors, a command that changes the force), the master first steps it exactly to that
 instant. So a transport delay on the bus reaches the plant to the nanosecond, not rounded to
@@ -16,7 +17,6 @@ started yet and the plant, at the time it is called.
 
 from __future__ import annotations
 
-import heapq
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -25,6 +25,7 @@ from cosim.plant.fmu_plant import Plant
 from cosim.plant.stepper import PlantStepper, StepObserver
 from cosim.sim_config import SimConfig
 from cosim.virtual.bus import VirtualCanBus
+from cosim.virtual.event_queue import EMPTY, EventQueue
 from rig.bus.delivery import Delivery
 from rig.bus.frames import Frame
 from rig.bus.node import Node
@@ -64,7 +65,7 @@ class _Port:
         self._submit(frame, self._name, self._master.now)
 
     def arm_timer(self, at_ns: int, tag: str) -> None:
-        self._master.schedule(at_ns, 0, self._node.on_timer, tag, at_ns)
+        self._master.schedule(at_ns, self._node.on_timer, tag, at_ns)
 
     def now_ns(self) -> int:
         return self._master.now
@@ -93,8 +94,7 @@ class VirtualTimeMaster:
         self.log = log
         self.events = EventLog(log) if log is not None else None
         self.now = 0
-        self._queue: list[tuple[int, int, int, Callable[..., None], tuple[Any, ...]]] = []
-        self._seq = 0
+        self._queue = EventQueue()
         self.bus = VirtualCanBus(rig, self.schedule)
         self.bus.deliver = self._deliver
         self._nodes: list[Node] = []
@@ -154,9 +154,9 @@ class VirtualTimeMaster:
         if self.events is not None:
             self.events.event(self.now, source, kind, fields)
 
-    def schedule(self, at_ns: int, order: int, fn: Callable[..., None], *args: Any) -> None:
-        self._seq += 1
-        heapq.heappush(self._queue, (at_ns, order, self._seq, fn, args))
+    def schedule(self, at_ns: int, fn: Callable[..., None], *args: Any) -> None:
+        """Call ``fn(*args)`` at ``at_ns``, after what was scheduled for then before."""
+        self._queue.push(at_ns, fn, args)
 
     # --- PlantAccess for the plant-side nodes ----------------------------------------------
     def plant_state(self) -> tuple[float, float, float, float, float, float]:
@@ -208,7 +208,9 @@ class VirtualTimeMaster:
     def _next_event(self, before_ns: int) -> bool:
         """Run the next arbitration or event due before ``before_ns``; whether there was."""
         queue, bus = self._queue, self.bus
-        t = queue[0][0] if queue else before_ns
+        t = queue.next_ns()
+        if t == EMPTY:
+            t = before_ns
         a = bus.arbitrate_at
         if a is not None and a < t:  # every event up to and at instant a has run
             if a >= before_ns:
@@ -218,9 +220,9 @@ class VirtualTimeMaster:
             return True
         if t >= before_ns:
             return False
-        _, _, _, fn, args = heapq.heappop(queue)
+        event = queue.pop()
         self.now = t
-        fn(*args)
+        event.fn(*event.args)
         return True
 
     def run(self, end_ns: int) -> RunStats:
@@ -230,12 +232,14 @@ class VirtualTimeMaster:
         stepper = self._stepper or self._start_plant()
         busy_before = self.bus.busy_ns
         queue, stats, bus = self._queue, self.stats, self.bus
-        pop, step, advance = heapq.heappop, self._step, stepper.advance
+        step, advance = self._step, stepper.advance
         # Ends at end_ns, or at a stop reason: the observer runs only in the grid steps of the
         # advance below (an event at t finds the plant on t's grid already). Not `while
         # stop_reason is None`: compiled, mypyc would trust that narrowing after advance too.
         while True:
-            t = queue[0][0] if queue else end_ns + 1
+            t = queue.next_ns()
+            if t == EMPTY:
+                t = end_ns + 1
             a = bus.arbitrate_at
             if a is not None and a < t:  # every event up to and at instant a has run
                 if a > end_ns:
@@ -249,9 +253,9 @@ class VirtualTimeMaster:
                 advance(t - t % step)  # stepper.advance_to_grid(t), inlined
                 if stepper.stop_reason is not None:
                     break
-            _, _, _, fn, args = pop(queue)
+            event = queue.pop()
             self.now = t
-            fn(*args)
+            event.fn(*event.args)
         if stepper.stop_reason is None:
             self._advance_plant(end_ns)
         self.now = stepper.plant_ns
@@ -262,7 +266,7 @@ class VirtualTimeMaster:
         stats.stop_reason = stepper.stop_reason
         stats.stop_ns = stepper.stop_ns
         # frames delivered (and logged): one still in flight at the end is in bus.frames only
-        in_flight = sum(1 for event in self._queue if event[3] == self._deliver)
+        in_flight = sum(1 for event in self._queue if event.fn == self._deliver)
         stats.frames = self.bus.frames - in_flight
         stats.bus_busy_ns = self.bus.busy_ns - busy_before  # the plant's run
         stats.max_bus_queue = self.bus.max_queue
