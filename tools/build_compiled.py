@@ -27,7 +27,8 @@ from rig import compiled
 #: class (native_class=False), whose checks raise ConfigError and which pickles to workers.
 MODULES = (
     "cosim/virtual/master.py", "cosim/virtual/event_queue.py", "cosim/virtual/bus.py",
-    "cosim/virtual/watch.py", "cosim/plant/stepper.py", "cosim/devices/nodes.py",
+    "cosim/virtual/watch.py", "cosim/plant/stepper.py", "cosim/plant/fmu_plant.py",
+    "cosim/devices/nodes.py",
     "cosim/devices/canopen_slave.py",
     "rig/bus/node.py", "rig/bus/delivery.py", "rig/canopen/protocol.py",
     "rig/control/controller.py", "rig/control/supervision.py", "rig/canopen/supervision.py",

@@ -31,6 +31,7 @@ from typing import Any, Literal
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 from fmpy.fmi3 import FMU3Slave
+from mypy_extensions import mypyc_attr
 
 from cosim.plant.fmu_build import ensure_fmu
 from cosim.plant.fmu_variables import BY_NAME, OUTPUT_NAMES, START_NAMES
@@ -85,6 +86,7 @@ def _route_fmi2_message(env: int | None, name: bytes, status: int, category: byt
 _FMI2_LOGGER = fmi2CallbackLoggerTYPE(_route_fmi2_message)
 
 
+@mypyc_attr(weakrefs=True)  # compiled (rig.compiled): weakref.finalize removes the unzipped FMU
 class Plant:
     """A loaded plant FMU (FMI 2 or 3) that runs episodes with a fixed communication step."""
 
@@ -103,7 +105,7 @@ class Plant:
         self._remove_unzipped = weakref.finalize(self, shutil.rmtree, self._unzipped, True)
         ident = md.coSimulation.modelIdentifier
         if self.fmi_version == 2:
-            self._fmu: FMU2Slave | FMU3Slave = FMU2Slave(
+            self._fmu: FMU2Slave | FMU3Slave | None = FMU2Slave(
                 guid=md.guid, unzipDirectory=self._unzipped, modelIdentifier=ident,
                 instanceName="plant")
             self._callbacks = fmi2CallbackFunctions()
@@ -119,6 +121,7 @@ class Plant:
                 instanceName="plant")
             self._fmu.instantiate(logMessage=self._log3)
         self._bind_fast_path()
+        self._open = True  # until close(): after it, the library's calls would crash the process
         self._time_ns = 0
         self._started = False
         self.params = PlantParams()  # those of the episode begun last (start())
@@ -129,7 +132,8 @@ class Plant:
 
     def _bind_fast_path(self, native: bool = True) -> None:
         # Fresh function pointers (CDLL.__getitem__ does not share fmpy's) with exact argtypes.
-        dll, prefix = self._fmu.dll, f"fmi{self.fmi_version}"
+        fmu = self.fmu
+        dll, prefix = fmu.dll, f"fmi{self.fmi_version}"
         vp, dp, up, sz = ctypes.c_void_p, ctypes.POINTER(ctypes.c_double), \
             ctypes.POINTER(ctypes.c_uint), ctypes.c_size_t
         self._set_real = dll[f"{prefix}SetReal" if self.fmi_version == 2 else "fmi3SetFloat64"]
@@ -156,7 +160,7 @@ class Plant:
         self._vr_limit = (ctypes.c_uint * 1)(BY_NAME["at_limit"].vr)
         for fn in (self._set_real, self._get_real, self._do_step, self._get_bool):
             fn.restype = ctypes.c_int
-        self._handle = self._fmu.component
+        self._handle = fmu.component
         self._vr_force = (ctypes.c_uint * 1)(BY_NAME["F"].vr)
         self._force = (ctypes.c_double * 1)()
         self._vr_state = (ctypes.c_uint * 6)(*[BY_NAME[n].vr for n in OUTPUT_NAMES])
@@ -210,7 +214,7 @@ class Plant:
         params = params or PlantParams()
         self.params = params
         self._limit_guard = track_end_m(params.track_limit)
-        fmu = self._fmu
+        fmu = self.fmu
         if self._started:
             fmu.reset()
         self._messages.clear()
@@ -243,6 +247,8 @@ class Plant:
         Then read the state. Shorter steps let a master stop exactly at an event between
         grid points; the FMU splits any step into RK4 sub-steps no longer than its sub-step.
         """
+        if not self._open:
+            raise self._closed()
         self._force[0] = force_n
         h = self._handle
         t_s = self._time_ns * 1e-9
@@ -267,6 +273,8 @@ class Plant:
         only when it differs from the one last sent (an FMU input keeps its value), and the
         state is read only when asked for (``state``, ``at_limit``). The FMU's answers are
         those of ``step``; after touching ``fmu`` directly (FMU state), use ``step``."""
+        if not self._open:
+            raise self._closed()
         if dt_ns <= 0:
             raise ConfigError(f"a plant step must be positive, got {dt_ns} ns")
         if self._step_fast is not None:
@@ -288,6 +296,8 @@ class Plant:
                                                               float, float]:
         """``step_held(force_n, dt_ns)`` (``dt_ns`` > 0), then the state: the stepper's hot
         path, with ``step_held``'s caveat."""
+        if not self._open:
+            raise self._closed()
         fast = self._step_fast
         if fast is not None:  # _step_both, inlined
             t_s = self._time_ns * 1e-9
@@ -322,6 +332,8 @@ class Plant:
         its at_limit in ``grid_limits[k]``. Returns how many steps were taken, and the
         PlantError of the one the FMU refused (then fewer than ``n``; the caller raises it
         once it has used the steps before it); ``step_held``'s caveat holds."""
+        if not self._open:
+            raise self._closed()
         if first_ns <= 0 or not 0 < n <= GRID_BATCH:
             raise ConfigError(f"grid steps need a positive first step and 1..{GRID_BATCH} "
                               f"steps, got {first_ns} ns and {n}")
@@ -395,6 +407,8 @@ class Plant:
 
     def at_limit(self) -> bool:
         """Whether the cart is against an end stop (the FMU's ``at_limit`` output)."""
+        if not self._open:
+            raise self._closed()
         if self._stale:
             self._read_state()
         if abs(self._state[0]) < self._limit_guard:  # only there can it be: skip the call
@@ -412,6 +426,8 @@ class Plant:
     @property
     def fmu(self) -> FMU2Slave | FMU3Slave:
         """The fmpy object, for calls outside the hot path (FMU state, serialization)."""
+        if self._fmu is None:
+            raise self._closed()
         return self._fmu
 
     def close(self) -> None:
@@ -421,16 +437,13 @@ class Plant:
             self._fmu.freeInstance()
             self._fmu = None
             _MESSAGE_SINKS.pop(id(self), None)
-            # the bound library calls would now crash the process: refuse instead (instance
-            # attributes, so the open plant's hot path pays no check)
+            self._open = False  # every call into the library refuses from now on
             self._stale = False  # state() keeps answering the last state read
-            self.start = self.step = self.at_limit = self._closed  # type: ignore[method-assign]
-            self.step_state = self.step_held = self._closed  # type: ignore[method-assign]
-            self.step_grid = self._closed  # type: ignore[method-assign]
         self._remove_unzipped()
 
-    def _closed(self, *args: object, **kwargs: object) -> Any:
-        raise PlantError("the plant is closed: make a new Plant")
+    @staticmethod
+    def _closed() -> PlantError:
+        return PlantError("the plant is closed: make a new Plant")
 
     def __enter__(self) -> Plant:
         return self

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -122,15 +123,18 @@ def test_summary_frames_equal_logged_frames_and_out_needs_force(
 
 def test_a_run_that_raised_is_marked_failed_in_its_log(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from cosim.plant.fmu_plant import Plant
+    from cosim.virtual import episode
     from rig.logs.info import log_info
     from rig.logs.reader import read_metadata
 
-    def broken_step(self: Plant, force_n: float, first_ns: int, n: int) -> None:
-        raise RuntimeError("the plant broke")
+    def broken_watch(*args: object) -> Callable[[int, tuple[float, ...]], str | None]:
+        def watch(t_ns: int, state: tuple[float, ...]) -> str | None:
+            raise RuntimeError("the plant broke")
+        return watch
 
-    # the plant, not the master: a compiled class (rig.compiled) takes no patched method
-    monkeypatch.setattr(Plant, "step_grid", broken_step)
+    # the run's judge, called at every plant step: compiled classes (rig.compiled) take no
+    # patched methods, this plain function does
+    monkeypatch.setattr(episode, "episode_watch", broken_watch)
     out = tmp_path / "run.mcap"
     with pytest.raises(RuntimeError):
         main(["simulate", "--duration", "1", "--out", str(out)])
