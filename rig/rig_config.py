@@ -112,13 +112,8 @@ class RigConfig:
         set's raw values: the drive's cart position (increments) and velocity (increments/s),
         each encoder's position (counts) and speed (counts/s); with ``upper_encoder``
         relative, the upper encoder measures the joint (theta2 - theta1)."""
-        s = self.scaling
-        th1, w1 = s.counts_to_angle(lower), s.counts_to_angular_velocity(lower_s)
-        th2, w2 = s.counts_to_angle(upper), s.counts_to_angular_velocity(upper_s)
-        if self.upper_encoder == "relative":
-            th2, w2 = th1 + th2, w1 + w2
-        return (s.increments_to_cart_position(position_inc), th1, th2,
-                s.increments_to_cart_velocity(velocity_inc_s), w1, w2)
+        return self.scaling.feedback_state(self.upper_encoder == "relative", position_inc,
+                                           velocity_inc_s, lower, lower_s, upper, upper_s)
 
     def with_delay(self, command_s: float = 0.0, feedback_s: float = 0.0) -> RigConfig:
         return replace(self, command_delay_ns=seconds_to_ns(command_s, "command delay"),

@@ -331,6 +331,21 @@ _U32_MAX: Final = 2**32 - 1
 _TWO_PI: Final = 2.0 * math.pi
 
 
+def feedback_in_si(counts_per_rad: float, inc_per_m: float, relative_upper: bool,
+                   position_inc: int, velocity_inc_s: int, lower: int, lower_s: int,
+                   upper: int, upper_s: int) -> tuple[float, float, float, float, float, float]:
+    """[x, theta1, theta2, dx, dtheta1, dtheta2] (m, rad, m/s, rad/s) from one feedback set's
+    raw values (:meth:`Scaling.feedback_state`, with the factors of
+    :attr:`Scaling.feedback_factors`): a module function so that the controller's every
+    command (compiled) pays no method calls on the plain Scaling class. The divisions are
+    those of the counts_to_* and increments_to_* conversions, so the values are theirs."""
+    th1, w1 = lower / counts_per_rad, lower_s / counts_per_rad
+    th2, w2 = upper / counts_per_rad, upper_s / counts_per_rad
+    if relative_upper:  # the upper encoder on the joint measures theta2 - theta1
+        th2, w2 = th1 + th2, w1 + w2
+    return (position_inc / inc_per_m, th1, th2, velocity_inc_s / inc_per_m, w1, w2)
+
+
 def _to_raw(value: float, lo: int, hi: int, what: str) -> int:
     """Round to the nearest integer, saturating at ``lo``/``hi`` as a real device clamps."""
     if value >= hi:
@@ -456,6 +471,18 @@ class Scaling:
     def counts_to_angular_velocity(self, counts_s: int) -> float:
         """Encoder speed value (counts/s) -> link angular velocity (rad/s)."""
         return counts_s / self._counts_per_rad
+
+    @property
+    def feedback_factors(self) -> tuple[float, float]:
+        """(counts per rad, increments per m): what :func:`feedback_in_si` divides by."""
+        return self._counts_per_rad, self._inc_per_m
+
+    def feedback_state(self, relative_upper: bool, position_inc: int, velocity_inc_s: int,
+                       lower: int, lower_s: int, upper: int, upper_s: int
+                       ) -> tuple[float, float, float, float, float, float]:
+        """One feedback set in SI units: :func:`feedback_in_si` with this scaling."""
+        return feedback_in_si(self._counts_per_rad, self._inc_per_m, relative_upper,
+                              position_inc, velocity_inc_s, lower, lower_s, upper, upper_s)
 
     # Drive (CiA 402): motor increments and increments/s, INTEGER32.
 

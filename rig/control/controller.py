@@ -40,6 +40,7 @@ from rig.canopen.protocol import (
     encode_nmt,
     encode_rpdo1,
     encode_sync,
+    feedback_in_si,
 )
 from rig.control.supervision import ControllerSupervisor
 from rig.errors import ProtocolError
@@ -69,6 +70,9 @@ class ControllerNode(Node):
         self.config = controller
         s: Scaling = rig.scaling
         self._to_torque = s.force_to_torque_permille
+        # rig.feedback_state's arithmetic, with its factors read once (feedback_in_si)
+        self._counts_per_rad, self._inc_per_m = s.feedback_factors
+        self._relative_upper = rig.upper_encoder == "relative"
         self._k = tuple(float(g) for g in controller.gains)
         self._raw = [0, 0, 0, 0, 0, 0, 0]  # statusword, pos, vel, th1, w1, th2, w2 (raw)
         self._have = 0
@@ -173,7 +177,8 @@ class ControllerNode(Node):
     def state_estimate(self) -> tuple[float, float, float, float, float, float]:
         """[x, theta1, theta2, dx, dtheta1, dtheta2] from the last raw feedback (SI units)."""
         r = self._raw
-        return self.rig.feedback_state(r[1], r[2], r[3], r[4], r[5], r[6])
+        return feedback_in_si(self._counts_per_rad, self._inc_per_m, self._relative_upper,
+                              r[1], r[2], r[3], r[4], r[5], r[6])
 
     def _command(self) -> None:
         statusword = self._raw[0]

@@ -548,3 +548,25 @@ def test_a_heartbeat_consumer_refuses_a_state_cia_301_does_not_define() -> None:
             with pytest.raises(ProtocolError, match="HEARTBEAT") as info:
                 p.decode_heartbeat_state(bytes([byte]))
             assert info.value.reason == "no such NMT state"
+
+
+@pytest.mark.parametrize("upper_encoder", ["absolute", "relative"])
+def test_a_feedback_set_in_si_units_follows_the_counts_per_revolution(
+        upper_encoder: str) -> None:
+    from rig.rig_config import RigConfig
+
+    scaling = p.Scaling(angle_counts_per_rev=8192, motor_counts_per_rev=2048,
+                      pulley_radius_m=0.025, gear_ratio=3.0)
+    rig = RigConfig(scaling=scaling, upper_encoder=upper_encoder)
+    raw = (-3072, 40960, 512, -1024, -256, 2048)  # position, velocity, lower, upper encoder
+    per_count = 2 * math.pi / 8192  # rad per encoder count
+    per_inc = 2 * math.pi * 0.025 / (2048 * 3.0)  # m of cart travel per motor increment
+    th1, w1, th2, w2 = 512 * per_count, -1024 * per_count, -256 * per_count, 2048 * per_count
+    if upper_encoder == "relative":  # the upper encoder measures theta2 - theta1
+        th2, w2 = th1 + th2, w1 + w2
+    expected = (-3072 * per_inc, th1, th2, 40960 * per_inc, w1, w2)
+    assert rig.feedback_state(*raw) == pytest.approx(expected, rel=1e-14)
+    # the controller's form: the same values from the factors read once
+    factors = scaling.feedback_factors
+    assert p.feedback_in_si(*factors, upper_encoder == "relative", *raw) \
+        == rig.feedback_state(*raw)
