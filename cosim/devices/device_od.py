@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import dataclasses
 from fractions import Fraction
+from functools import partial
+from operator import attrgetter
 from typing import Any
 
 from canopen.sdo import SdoAbortedError
@@ -82,11 +84,13 @@ def wire_drive(drive: Any) -> None:
         (0x603F, 0): lambda: drive.power.error_code,
         (0x1001, 0): lambda: drive.power.error_register,
     }
+    # TPDO sources read what the drive sampled at SYNC: attribute getters (all C), not
+    # lambdas, since every SYNC reads each one (a Python call apiece: 4 % of an episode)
     drive.pdo_sources |= {
-        (0x6041, 0): lambda: drive.power.statusword,
-        (0x6064, 0): lambda: to_inc(drive._x),
-        (0x606C, 0): lambda: to_inc_s(drive._dx),
-        (0x6077, 0): lambda: drive._torque,
+        (0x6041, 0): partial(attrgetter("power.statusword"), drive),
+        (0x6064, 0): partial(attrgetter("_x_inc"), drive),
+        (0x606C, 0): partial(attrgetter("_dx_inc"), drive),
+        (0x6077, 0): partial(attrgetter("_torque"), drive),
     }
 
     def mode(value: int) -> None:
@@ -163,6 +167,6 @@ def wire_encoder(encoder: Any) -> None:
         return counts(angle), counts_s(rate)
 
     od.live |= {(0x6004, 0): lambda: sample_now()[0], (0x6030, 1): lambda: sample_now()[1]}
-    encoder.pdo_sources |= {(0x6004, 0): lambda: encoder._sample[0],
-                            (0x6030, 1): lambda: encoder._sample[1]}
+    encoder.pdo_sources |= {(0x6004, 0): partial(attrgetter("_position_counts"), encoder),
+                            (0x6030, 1): partial(attrgetter("_speed_counts"), encoder)}
     encoder._rebuild_pdos()

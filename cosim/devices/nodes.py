@@ -168,7 +168,7 @@ class SimulatedDrive(_CanOpenDevice):
         #: RPDO1 payloads the drive applied (checked against what the controller sent).
         self.applied: Counter[bytes] = Counter()
         self.safe_stops: list[dict[str, object]] = []
-        self._x = self._dx = 0.0  # cart position and velocity sampled at the last SYNC
+        self._x_inc = self._dx_inc = 0  # cart position, velocity (increments) at the last SYNC
         self._scaling = s  # with 0x6072 / 0x6076 as written
         self.cst_selected = True  # 0x6060 = 10
         self._hb_watched = True  # 0x1016.1 non-zero
@@ -203,8 +203,9 @@ class SimulatedDrive(_CanOpenDevice):
             if self._latched is not None:
                 self._apply(self._latched)
                 self._latched = None
-            self._x, _, _, self._dx, _, _ = self.plant.plant_state()
+            x, _, _, dx, _, _ = self.plant.plant_state()
             self.power.internal_limit_active = self._limited or self.plant.at_limit()
+            self._x_inc, self._dx_inc = self._to_inc(x), self._to_inc_s(dx)
             self.send_tpdos()  # 0x1A00/0x1A01 mappings: statusword, position; velocity, torque
         elif cid == _RPDO1:
             if self.nmt_state != NmtState.OPERATIONAL:  # CiA 301: no PDOs outside Operational
@@ -323,7 +324,7 @@ class SimulatedEncoder(_CanOpenDevice):
         self._noise = sim.encoder_noise_counts if sim is not None else 0.0
         # one stream per node, derived from the run's seed: reproducible and independent
         self._rng = random.Random(f"{rig.seed}:{self.name}")
-        self._sample = (0, 0)  # position and speed counts sampled at the last SYNC
+        self._position_counts = self._speed_counts = 0  # sampled at the last SYNC
         device_od.wire_encoder(self)
 
     def on_frame(self, frame: Frame, now_ns: int) -> None:
@@ -343,7 +344,7 @@ class SimulatedEncoder(_CanOpenDevice):
         if self._noise:
             angle += self._rng.gauss(0.0, self._noise) / self.rig.scaling.angle_counts_per_rev \
                 * 6.283185307179586
-        self._sample = (self._counts(angle), self._counts_s(rate))
+        self._position_counts, self._speed_counts = self._counts(angle), self._counts_s(rate)
         self.send_tpdos()  # 0x1A00 mapping: position value 0x6004, speed 0x6030.1
 
     def summary(self) -> dict[str, object]:
