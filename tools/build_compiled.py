@@ -25,6 +25,9 @@ from rig import compiled
 #: not dicts: 6 % of an episode); Node copies a plain-Python subclass's class attributes into
 #: its slots. rig/canopen/protocol.py (9 % of an episode's instructions) keeps Scaling a plain
 #: class (native_class=False), whose checks raise ConfigError and which pickles to workers.
+#: cosim/virtual/event_queue.py: events as native objects compared by machine integers (heapq
+#: on tuples was a tenth of an episode); cosim/plant/fmu_plant.py: a native Plant, so the
+#: stepper's calls into it leave no interpreted frame (5 %).
 MODULES = (
     "cosim/virtual/master.py", "cosim/virtual/event_queue.py", "cosim/virtual/bus.py",
     "cosim/virtual/watch.py", "cosim/plant/stepper.py", "cosim/plant/fmu_plant.py",
