@@ -9,8 +9,9 @@ the same loop on ``step_state``, one call of the rig's own a step: dipStepState,
 compiled build's extension where it is there, else ctypes; the stepper itself takes the grid
 steps between two events in one dipStepGrid call), and the
 episode without a log, to split bus+nodes from logging. With the compiled hot path
-(rig.compiled) in use, the two episode rows are also measured in plain Python (a child
-process with DIP_RIG_PURE_PYTHON=1, same machine, same script run). Each row is the best of
+(rig.compiled) in use, the two episode rows and the bare loop (the Plant is compiled too)
+are also measured in plain Python (a child process with DIP_RIG_PURE_PYTHON=1, same machine,
+same script run). Each row is the best of
 seven rounds that run every row once, so a load that drifts slows them alike.
 """
 
@@ -67,8 +68,8 @@ def main() -> None:
                                                   measure_delay=False),
                     "no log": lambda: run_episode(cfg, plant=plant)}
         if "--episodes-only" in sys.argv:  # the plain-Python child of the run below
-            t = best_of_rounds(episodes)
-            print(json.dumps([t["logged"], t["no log"]]))
+            t = best_of_rounds({**episodes, "bare": bare})
+            print(json.dumps([t["logged"], t["no log"], t["bare"]]))
             return
         t = best_of_rounds({**episodes, "bare": bare, "fast": bare_fast})
         t_logged, t_nolog, t_bare, t_fast = t["logged"], t["no log"], t["bare"], t["fast"]
@@ -89,20 +90,23 @@ def main() -> None:
         rows += [("  the same, logged, plain Python", pure[0] * ms,
                   f"compiled: {pure[0] / t_logged:.2f}x faster"),
                  ("  the same, no log, plain Python", pure[1] * ms,
-                  f"compiled: {pure[1] / t_nolog:.2f}x faster")]
+                  f"compiled: {pure[1] / t_nolog:.2f}x faster"),
+                 ("  bare plant loop, plain Python", pure[2] * ms,
+                  f"the compiled logged episode is {t_logged / pure[2]:.2f}x this loop")]
     table(rows, baseline=t_bare * ms, unit="ms")
     print(f"compiled hot path: {compiled.active() or 'none (plain Python)'}")
     print("goal: rig episode with logging <= 3.00x the bare loop")
     plant.close()
 
 
-def _plain_python_episodes() -> tuple[float, float]:
-    """The logged and unlogged episode times (s) of this script in plain Python."""
+def _plain_python_episodes() -> tuple[float, float, float]:
+    """The logged and unlogged episode times and the bare loop's (s) of this script in
+    plain Python (where Plant.step, compiled in the build, runs interpreted)."""
     env = {**os.environ, compiled.PURE_ENV: "1"}
     out = subprocess.run([sys.executable, __file__, "--episodes-only"], env=env, check=True,
                          capture_output=True, text=True).stdout
-    logged, nolog = json.loads(out.splitlines()[-1])
-    return float(logged), float(nolog)
+    logged, nolog, bare = json.loads(out.splitlines()[-1])
+    return float(logged), float(nolog), float(bare)
 
 
 if __name__ == "__main__":
