@@ -38,6 +38,10 @@ if TYPE_CHECKING:
 
 PathLike = str | os.PathLike[str]
 _SFF_MAX, _EFF_MAX = 0x7FF, 0x1FFF_FFFF
+# Frames read and decoded before the clock starts (about 80 s of the rig's traffic, some
+# 30 MB), so that reading the log (30-100 us a frame) stays out of the timed loop; a longer
+# log's rest is read as it goes.
+READ_AHEAD = 100_000
 
 
 class Clock(Protocol):
@@ -169,10 +173,11 @@ def replay(path: PathLike, bus: can.BusABC, options: ReplayOptions | None = None
     opts = options or ReplayOptions()
     clock = clock or WallClock()
     window = _window(read_frames(path), opts)
-    first = next(window, None)  # read the file's start before the clock starts
-    if first is None:
+    ahead = list(itertools.islice(window, READ_AHEAD))  # before the clock starts
+    if not ahead:
         return ReplayReport(0, opts.loop, 0.0, _clock_name(clock), opts.rate, None, 0)
-    frames: Iterable[TimedFrame] = itertools.chain((first,), window)
+    first = ahead[0]
+    frames: Iterable[TimedFrame] = itertools.chain(ahead, window)
     period = 0
     if opts.loop > 1:  # each repetition goes over the window again
         frames = list(frames)

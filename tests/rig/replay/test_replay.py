@@ -74,6 +74,42 @@ def test_virtual_time_replay_delivers_every_frame_in_order_at_its_time(
     assert report.duration_s == pytest.approx((frames[-1].rx_ns - frames[0].rx_ns) * 1e-9)
 
 
+def test_the_log_is_read_before_the_replay_clock_starts(
+        rig_log: Path, frames: list[TimedFrame], virtual_pair: tuple[can.BusABC, can.BusABC],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Reading and decoding a frame costs tens of us: a log of up to READ_AHEAD frames is
+    read whole before the clock starts, so that its timing is not paid inside the timed loop."""
+    from rig.replay import player
+
+    read = []
+
+    def counted(path: Path) -> Iterator[TimedFrame]:
+        for tf in read_frames(path):
+            read.append(tf)
+            yield tf
+
+    class Watching(VirtualClock):
+        def __init__(self) -> None:
+            super().__init__()
+            self.read_at_start: int | None = None
+
+        def now_ns(self) -> int:
+            if self.read_at_start is None:
+                self.read_at_start = len(read)
+            return super().now_ns()
+
+    monkeypatch.setattr(player, "read_frames", counted)
+    clock = Watching()
+    tx, _ = virtual_pair
+    assert replay(rig_log, tx, clock=clock).frames == len(frames)
+    assert clock.read_at_start == len(frames) < player.READ_AHEAD
+    monkeypatch.setattr(player, "READ_AHEAD", 100)  # a longer log: the rest as it goes
+    read.clear()
+    clock = Watching()
+    assert replay(rig_log, tx, clock=clock).frames == len(frames)
+    assert clock.read_at_start == 100 and len(read) == len(frames)
+
+
 def test_window_filter_remap_loop_and_rate(
         rig_log: Path, frames: list[TimedFrame], virtual_pair: tuple[can.BusABC, can.BusABC]
 ) -> None:
