@@ -22,6 +22,7 @@ import errno
 import select
 import socket
 import struct
+import time
 from collections.abc import Iterator
 from typing import TYPE_CHECKING, NamedTuple, Protocol
 
@@ -117,14 +118,30 @@ class SocketcanIO:
             yield decode_can_frame(raw, ancillary)
 
     def send(self, frame: Frame) -> None:
-        try:
-            self._sock.send(encode_can_frame(frame), socket.MSG_DONTWAIT)
-        except BlockingIOError as exc:
-            raise BusError(f"sending frame 0x{frame.can_id:X} failed: transmit buffer "
-                           "full") from exc
-        except OSError as exc:
-            what = "transmit queue full" if exc.errno == errno.ENOBUFS else exc.strerror
-            raise BusError(f"sending frame 0x{frame.can_id:X} failed: {what}") from exc
+        self.send_within(frame, 0.0)
+
+    def send_within(self, frame: Frame, timeout_s: float) -> None:
+        """``send``, waiting up to ``timeout_s`` for room while the transmit buffer or queue
+        is full (python-can's ``send(msg, timeout)``, in one system call where there is room:
+        the replay's way onto SocketCAN)."""
+        data = encode_can_frame(frame)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                self._sock.send(data, socket.MSG_DONTWAIT)
+                return
+            except BlockingIOError:
+                what = "transmit buffer full"
+            except OSError as exc:
+                if exc.errno != errno.ENOBUFS:
+                    raise BusError(f"sending frame 0x{frame.can_id:X} failed: "
+                                   f"{exc.strerror or exc}") from exc
+                what = "transmit queue full"
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise BusError(f"sending frame 0x{frame.can_id:X} failed: {what}")
+            # the socket's buffer frees as the queue drains; a full queue shows no readiness
+            time.sleep(min(left, 0.0002))
 
 
 def encode_can_frame(frame: Frame) -> bytes:

@@ -27,6 +27,7 @@ from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Literal, Protocol
 
+from rig.bus.frame_io import SocketcanIO, frame_io
 from rig.bus.frames import Frame, TimedFrame
 from rig.errors import BusError, ConfigError
 from rig.logs.loop_delay import LatencyStats
@@ -184,6 +185,10 @@ def replay(path: PathLike, bus: can.BusABC, options: ReplayOptions | None = None
         period = _period(frames, opts)
     errors = array("q")
     sent = skipped = 0
+    # onto SocketCAN, the bus's own socket: one system call a frame where python-can's send
+    # makes three (select, send, a clock read; 273 us against 100 us in User-Mode Linux)
+    io = frame_io(bus)
+    socketcan = io if isinstance(io, SocketcanIO) else None
     log_start = first.rx_ns
     t0 = clock.now_ns()
     for k in range(opts.loop):
@@ -197,11 +202,14 @@ def replay(path: PathLike, bus: can.BusABC, options: ReplayOptions | None = None
             actual = clock.now_ns()
             # The message carries its due time on the log's clock (what a virtual bus keeps).
             stamp = log_start + (scaled if opts.rate else offset)
-            msg = _outgoing(tf.frame, opts.remap).to_message(stamp / 1e9)
+            frame = _outgoing(tf.frame, opts.remap)
             try:
-                bus.send(msg, timeout=opts.send_timeout_s)
-            except can.CanError as exc:
-                raise BusError(f"the bus refused frame {sent} (0x{msg.arbitration_id:X}, due "
+                if socketcan is not None:  # (the kernel stamps what it receives)
+                    socketcan.send_within(frame, opts.send_timeout_s)
+                else:
+                    bus.send(frame.to_message(stamp / 1e9), timeout=opts.send_timeout_s)
+            except (can.CanError, BusError) as exc:
+                raise BusError(f"the bus refused frame {sent} (0x{frame.can_id:X}, due "
                                f"{offset / 1e9:.6f} s into the replay): {exc}") from exc
             errors.append(actual - t0 - scaled)
             sent += 1

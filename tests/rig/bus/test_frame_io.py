@@ -58,3 +58,33 @@ def test_the_generic_path_takes_every_waiting_frame_in_order() -> None:
         assert io_b.wait(1.0)
         assert [r.frame for r in io_b.take()] == sent
         assert not io_b.wait(0.0) and list(io_b.take()) == []
+
+
+def test_a_full_socket_buffer_is_waited_out_then_refused() -> None:
+    """SocketcanIO on a datagram socket pair standing in for the CAN socket (the calls are the
+    same: non-blocking send, the kernel's buffer full until the other end reads)."""
+    import threading
+
+    from rig.bus.frame_io import SocketcanIO
+    from rig.errors import BusError
+
+    tx, rx = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+    try:
+        tx.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
+        io, frame = SocketcanIO(tx), Frame(0x123, b"\x01\x02")
+        sent = 0
+        with pytest.raises(BusError, match="transmit buffer full"):
+            while True:  # no waiting: fills the buffer, then refuses
+                io.send(frame)
+                sent += 1
+        assert sent > 0
+        with pytest.raises(BusError, match="transmit buffer full"):
+            io.send_within(frame, 0.01)  # still full when the wait ends
+        drained = threading.Timer(0.02, lambda: [rx.recv(64) for _ in range(sent)])
+        drained.start()
+        io.send_within(frame, 5.0)  # room comes when the other end reads
+        drained.join()
+        assert rx.recv(64) == encode_can_frame(frame)
+    finally:
+        tx.close()
+        rx.close()
