@@ -12,7 +12,7 @@ import math
 from dataclasses import asdict, dataclass, field, replace
 from typing import Literal
 
-from rig.canopen.protocol import CobId, Scaling
+from rig.canopen.protocol import CobId, Scaling, feedback_in_si
 from rig.errors import ConfigError
 
 # The command path: frames from the controller to the drive. The feedback path: the TPDOs.
@@ -112,8 +112,8 @@ class RigConfig:
         set's raw values: the drive's cart position (increments) and velocity (increments/s),
         each encoder's position (counts) and speed (counts/s); with ``upper_encoder``
         relative, the upper encoder measures the joint (theta2 - theta1)."""
-        return self.scaling.feedback_state(self.upper_encoder == "relative", position_inc,
-                                           velocity_inc_s, lower, lower_s, upper, upper_s)
+        return feedback_in_si(*self.scaling.feedback_factors, self.upper_encoder == "relative",
+                              position_inc, velocity_inc_s, lower, lower_s, upper, upper_s)
 
     def with_delay(self, command_s: float = 0.0, feedback_s: float = 0.0) -> RigConfig:
         return replace(self, command_delay_ns=seconds_to_ns(command_s, "command delay"),

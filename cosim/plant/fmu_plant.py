@@ -121,7 +121,6 @@ class Plant:
                 instanceName="plant")
             self._fmu.instantiate(logMessage=self._log3)
         self._bind_fast_path()
-        self._open = True  # until close(): after it, the library's calls would crash the process
         self._time_ns = 0
         self._started = False
         self.params = PlantParams()  # those of the episode begun last (start())
@@ -247,7 +246,7 @@ class Plant:
         Then read the state. Shorter steps let a master stop exactly at an event between
         grid points; the FMU splits any step into RK4 sub-steps no longer than its sub-step.
         """
-        if not self._open:
+        if self._fmu is None:  # closed: the library's calls would crash the process
             raise self._closed()
         self._force[0] = force_n
         h = self._handle
@@ -273,7 +272,7 @@ class Plant:
         only when it differs from the one last sent (an FMU input keeps its value), and the
         state is read only when asked for (``state``, ``at_limit``). The FMU's answers are
         those of ``step``; after touching ``fmu`` directly (FMU state), use ``step``."""
-        if not self._open:
+        if self._fmu is None:  # closed: the library's calls would crash the process
             raise self._closed()
         if dt_ns <= 0:
             raise ConfigError(f"a plant step must be positive, got {dt_ns} ns")
@@ -296,7 +295,7 @@ class Plant:
                                                               float, float]:
         """``step_held(force_n, dt_ns)`` (``dt_ns`` > 0), then the state: the stepper's hot
         path, with ``step_held``'s caveat."""
-        if not self._open:
+        if self._fmu is None:  # closed: the library's calls would crash the process
             raise self._closed()
         fast = self._step_fast
         if fast is not None:  # _step_both, inlined
@@ -332,7 +331,7 @@ class Plant:
         its at_limit in ``grid_limits[k]``. Returns how many steps were taken, and the
         PlantError of the one the FMU refused (then fewer than ``n``; the caller raises it
         once it has used the steps before it); ``step_held``'s caveat holds."""
-        if not self._open:
+        if self._fmu is None:  # closed: the library's calls would crash the process
             raise self._closed()
         if first_ns <= 0 or not 0 < n <= GRID_BATCH:
             raise ConfigError(f"grid steps need a positive first step and 1..{GRID_BATCH} "
@@ -407,7 +406,7 @@ class Plant:
 
     def at_limit(self) -> bool:
         """Whether the cart is against an end stop (the FMU's ``at_limit`` output)."""
-        if not self._open:
+        if self._fmu is None:  # closed: the library's calls would crash the process
             raise self._closed()
         if self._stale:
             self._read_state()
@@ -437,7 +436,6 @@ class Plant:
             self._fmu.freeInstance()
             self._fmu = None
             _MESSAGE_SINKS.pop(id(self), None)
-            self._open = False  # every call into the library refuses from now on
             self._stale = False  # state() keeps answering the last state read
         self._remove_unzipped()
 

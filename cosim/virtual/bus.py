@@ -27,13 +27,12 @@ Deliver = Callable[[Frame, str, int, int], None]  # frame, sender, tx_ns, rx_ns
 
 
 class _Waiting:
-    """A frame queued for the bus by ``sender`` at ``queued_ns``; ``seq`` orders the queued."""
+    """A frame queued for the bus by ``sender`` at ``queued_ns``."""
 
-    __slots__ = ("can_id", "frame", "queued_ns", "sender", "seq")
+    __slots__ = ("can_id", "frame", "queued_ns", "sender")
 
-    def __init__(self, can_id: i64, seq: i64, frame: Frame, sender: str, queued_ns: int) -> None:
-        self.can_id = can_id
-        self.seq = seq
+    def __init__(self, can_id: i64, frame: Frame, sender: str, queued_ns: int) -> None:
+        self.can_id = can_id  # the frame's, as a machine integer for the insertion's compares
         self.frame = frame
         self.sender = sender
         self.queued_ns = queued_ns
@@ -46,9 +45,8 @@ class VirtualCanBus:
     def __init__(self, rig: RigConfig, schedule: Callable[..., None]) -> None:
         self.rig = rig
         self._schedule = schedule
-        # in arbitration order, (id, seq): a few frames at most, so a sorted list
+        # in arbitration order (ID, then first queued first): a few frames, a sorted list
         self._waiting: list[_Waiting] = []
-        self._seq: i64 = 0
         self._busy_until = 0
         self.arbitrate_at: int | None = None
         self._jitter = rig.latency_jitter_ns
@@ -68,13 +66,12 @@ class VirtualCanBus:
 
     def submit(self, frame: Frame, sender: str, now_ns: int) -> None:
         """A node queues a frame at ``now_ns``."""
-        self._seq += 1
         waiting = self._waiting
         can_id: i64 = frame.can_id
         pos = len(waiting)  # after every frame of a lower or the same ID (queued earlier)
         while pos > 0 and waiting[pos - 1].can_id > can_id:
             pos -= 1
-        waiting.insert(pos, _Waiting(can_id, self._seq, frame, sender, now_ns))
+        waiting.insert(pos, _Waiting(can_id, frame, sender, now_ns))
         if len(waiting) > self.max_queue:
             self.max_queue = len(waiting)
         if self.arbitrate_at is None:

@@ -125,7 +125,7 @@ class SocketcanIO:
         is full (python-can's ``send(msg, timeout)``, in one system call where there is room:
         the replay's way onto SocketCAN)."""
         data = encode_can_frame(frame)
-        deadline = time.monotonic() + timeout_s
+        deadline: float | None = None  # read the clock only once the buffer is full
         while True:
             try:
                 self._sock.send(data, socket.MSG_DONTWAIT)
@@ -137,7 +137,10 @@ class SocketcanIO:
                     raise BusError(f"sending frame 0x{frame.can_id:X} failed: "
                                    f"{exc.strerror or exc}") from exc
                 what = "transmit queue full"
-            left = deadline - time.monotonic()
+            now = time.monotonic()
+            if deadline is None:
+                deadline = now + timeout_s
+            left = deadline - now
             if left <= 0:
                 raise BusError(f"sending frame 0x{frame.can_id:X} failed: {what}")
             # the socket's buffer frees as the queue drains; a full queue shows no readiness

@@ -335,8 +335,8 @@ def feedback_in_si(counts_per_rad: float, inc_per_m: float, relative_upper: bool
                    position_inc: int, velocity_inc_s: int, lower: int, lower_s: int,
                    upper: int, upper_s: int) -> tuple[float, float, float, float, float, float]:
     """[x, theta1, theta2, dx, dtheta1, dtheta2] (m, rad, m/s, rad/s) from one feedback set's
-    raw values (:meth:`Scaling.feedback_state`, with the factors of
-    :attr:`Scaling.feedback_factors`): a module function so that the controller's every
+    raw values (``RigConfig.feedback_state``), with the factors of
+    :attr:`Scaling.feedback_factors`: a module function so that the controller's every
     command (compiled) pays no method calls on the plain Scaling class. The divisions are
     those of the counts_to_* and increments_to_* conversions, so the values are theirs."""
     th1, w1 = lower / counts_per_rad, lower_s / counts_per_rad
@@ -476,13 +476,6 @@ class Scaling:
     def feedback_factors(self) -> tuple[float, float]:
         """(counts per rad, increments per m): what :func:`feedback_in_si` divides by."""
         return self._counts_per_rad, self._inc_per_m
-
-    def feedback_state(self, relative_upper: bool, position_inc: int, velocity_inc_s: int,
-                       lower: int, lower_s: int, upper: int, upper_s: int
-                       ) -> tuple[float, float, float, float, float, float]:
-        """One feedback set in SI units: :func:`feedback_in_si` with this scaling."""
-        return feedback_in_si(self._counts_per_rad, self._inc_per_m, relative_upper,
-                              position_inc, velocity_inc_s, lower, lower_s, upper, upper_s)
 
     # Drive (CiA 402): motor increments and increments/s, INTEGER32.
 
