@@ -400,7 +400,10 @@ def test_faults_that_cannot_stop_the_rig_leave_it_holding(harmless: FaultRun) ->
     # corrupt: the flipped heartbeats are on the wire; those that name no state are refused
     corrupt = run.events("faults", "corrupt")
     flipped = [bytes.fromhex(e["corrupted"]) for e in corrupt]
-    lo, hi = corrupt[0]["t_ns"], corrupt[-1]["t_ns"] + PERIOD_NS  # sent at or after its event
+    # each was queued (tx_ns: the loop's wake-up that handled it) at or after its event's time
+    # and no later than the layer's clock read (clock_ns): a stall of the guest between the
+    # heartbeat's due time and that wake-up moves the frame, not the window's ends
+    lo, hi = corrupt[0]["t_ns"], corrupt[-1]["clock_ns"]
     assert [tf.frame.data for tf in frames if tf.frame.can_id == 0x703
             and lo <= tf.tx_ns <= hi] == flipped
     refused = [e for e in run.events("nmt_master", "rejected") if e["can_id"] == 0x703]
