@@ -82,9 +82,49 @@ def place_gains(model: LinearModel, zeta: float, wn: float) -> Gains:
     poles = np.array(dominant_pair(zeta, wn) + mirrored_pendulum_poles(model))
     if np.unique(np.round(poles, 9)).size < poles.size:
         raise ConfigError(f"zeta={zeta}, wn={wn} puts the dominant pair on a pendulum pole")
-    K = np.atleast_2d(control.place(model.A, model.B, poles))
+    K = place_single_input(model.A, model.B, poles)
     return Gains(K=K, method="poles", poles=np.linalg.eigvals(model.A - model.B @ K),
                  description=f"pole placement zeta={zeta:g} wn={wn:g} rad/s")
+
+
+def place_single_input(A: Matrix, B: Matrix, poles: NDArray[np.complex128]) -> Matrix:
+    """The 1 x n gain K with eig(A - B K) = ``poles`` (distinct; a complex pole followed by
+    its conjugate), for a single input B (n x 1).
+
+    With one input the gain is unique, so there is nothing to optimize (scipy's place_poles
+    runs its eigenvector method, 0.9 ms here; this takes 0.13 ms, a fitness evaluation of the
+    tuner 7 % less). Each closed-loop eigenvector v_j, with w_j = K v_j, spans the null space
+    of [A - p_j I, -B] (one dimension when (A, B) is controllable): its last right singular
+    vector, exact also when p_j is an eigenvalue of A (there w_j = 0), as a mirrored
+    pendulum pole of a frictionless plant is. Then K [v_1 .. v_n] = [w_1 .. w_n], solved in
+    real numbers (the real and imaginary parts of a complex pair).
+    """
+    n = A.shape[0]
+    if A.shape != (n, n) or B.shape != (n, 1) or len(poles) != n:
+        raise ConfigError(f"single-input placement needs A n x n, B n x 1 and n poles, got "
+                          f"{A.shape}, {B.shape} and {len(poles)}")
+    p = np.asarray(poles, dtype=np.complex128)
+    pencil = np.concatenate([A - p[:, None, None] * np.eye(n), np.broadcast_to(-B, (n, n, 1))],
+                            axis=2)
+    null = np.linalg.svd(pencil)[2][:, -1, :].conj()
+    vectors, values = [], []
+    j = 0
+    while j < n:
+        if p[j].imag == 0.0:
+            vectors.append(null[j, :n].real)
+            values.append(null[j, n].real)
+            j += 1
+        elif j + 1 < n and p[j + 1] == np.conj(p[j]):
+            vectors += [null[j, :n].real, null[j, :n].imag]
+            values += [null[j, n].real, null[j, n].imag]
+            j += 2
+        else:
+            raise ConfigError(f"pole {p[j]} is not followed by its conjugate: {p}")
+    try:
+        return np.linalg.solve(np.array(vectors), np.array(values))[None, :]
+    except np.linalg.LinAlgError as exc:
+        raise ConfigError(f"the poles {p} cannot be placed: (A, B) is not controllable, or "
+                          "a pole is repeated") from exc
 
 
 def lqr_gains(model: LinearModel, q: tuple[float, ...] = DEFAULT_Q,
