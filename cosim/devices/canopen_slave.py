@@ -70,6 +70,23 @@ def _definitions(eds: str, node_id: int) -> ObjectDictionary:
     return import_od(eds, node_id)
 
 
+@functools.lru_cache(maxsize=32)
+def _eds_values(eds: str, node_id: int) -> tuple[tuple[Key, ODVariable, bytes], ...]:
+    """Every variable of the EDS with its default encoded (an object without one holds 0, or
+    nothing for a string), in the dictionary's order: a reset copies these (encoding them
+    was most of a device's construction, which every episode pays)."""
+    out = []
+    od = _definitions(eds, node_id)
+    for index in od:
+        obj = od[index]
+        for var in [obj] if isinstance(obj, ODVariable) else list(obj.values()):
+            value = var.default
+            if value is None:
+                value = 0 if var.data_type in _FORMATS else b""
+            out.append(((index, var.subindex), var, var.encode_raw(value)))
+    return tuple(out)
+
+
 def _abort(code: int) -> SdoAbortedError:
     return SdoAbortedError(code)
 
@@ -85,7 +102,8 @@ class SlaveDictionary:
     def __init__(self, eds: str | Path, node_id: int,
                  defaults: Mapping[Key, int] | None = None) -> None:
         self.node_id = node_id
-        self.object_dictionary: ObjectDictionary = _definitions(str(eds), node_id)
+        self._eds = str(eds)
+        self.object_dictionary: ObjectDictionary = _definitions(self._eds, node_id)
         self._defaults = dict(defaults or {})
         self.values: dict[Key, bytes] = {}  # encoded, as SDO carries them
         self.live: dict[Key, LiveRead] = {}
@@ -131,17 +149,11 @@ class SlaveDictionary:
     def reset(self, first: int, last: int) -> None:
         """Restore objects ``first..last`` to their defaults (CiA 301 reset node: all,
         reset communication: 0x1000..0x1FFF)."""
-        for index in self.object_dictionary:
-            if not first <= index <= last:
-                continue
-            obj = self.object_dictionary[index]
-            subs = [obj] if isinstance(obj, ODVariable) else list(obj.values())
-            for var in subs:
-                key = (index, var.subindex)
-                value = self._defaults.get(key, var.default)
-                if value is None:
-                    value = 0 if var.data_type in _FORMATS else b""
-                self.values[key] = var.encode_raw(value)
+        defaults, values = self._defaults, self.values
+        for key, var, eds_value in _eds_values(self._eds, self.node_id):
+            if first <= key[0] <= last:
+                value = defaults.get(key)
+                values[key] = eds_value if value is None else var.encode_raw(value)
         if first <= 0x1400 and last >= 0x1BFF and self.on_pdo_change is not None:
             self.on_pdo_change()
 
