@@ -19,6 +19,7 @@ from collections.abc import Callable
 
 from mypy_extensions import i64
 
+from cosim.virtual.event_queue import EventQueue
 from rig.bus.frames import Frame
 from rig.bus.wire_timing import transmission_table
 from rig.rig_config import RigConfig
@@ -39,19 +40,22 @@ class _Waiting:
 
 
 class VirtualCanBus:
-    """The wire. ``schedule(t, fn, *args)`` is the master's event queue: at time t it
-    calls ``fn(*args)``. ``arbitrate_at`` (ns, or None) is the next arbitration."""
+    """The wire. ``events`` is the master's event queue, where each frame's delivery waits
+    (``deliver(frame, sender, tx_ns, rx_ns)`` at rx_ns). ``arbitrate_at`` (ns, or None) is
+    the next arbitration."""
 
-    def __init__(self, rig: RigConfig, schedule: Callable[..., None]) -> None:
+    def __init__(self, rig: RigConfig, events: EventQueue) -> None:
         self.rig = rig
-        self._schedule = schedule
+        self._events = events
         # in arbitration order (ID, then first queued first): a few frames, a sorted list
         self._waiting: list[_Waiting] = []
         self._busy_until = 0
         self.arbitrate_at: int | None = None
         self._jitter = rig.latency_jitter_ns
         self._rng = random.Random(f"{rig.seed}:bus")
-        self._tx_ns = transmission_table(rig.bitrate)
+        # by data length, then extended (+9): a list, where a dict wanted a tuple key hashed
+        table = transmission_table(rig.bitrate)
+        self._tx_ns = [table[n, ext] for ext in (False, True) for n in range(9)]
         self._latency: dict[int, int] = {}
         self.deliver: Deliver = lambda frame, sender, tx, rx: None
         self.busy_ns = 0
@@ -81,7 +85,10 @@ class VirtualCanBus:
         """The bus is idle at now_ns: the lowest waiting ID takes it; deliver after the wire."""
         first = self._waiting.pop(0)
         frame, sender, tx_ns = first.frame, first.sender, first.queued_ns
-        end = now_ns + self._tx_ns[len(frame.data), frame.is_extended]
+        n = len(frame.data)
+        if n > 8:
+            raise ValueError(f"a classic CAN frame carries 0-8 data bytes, not {n}: {frame}")
+        end = now_ns + self._tx_ns[n + 9 if frame.is_extended else n]
         self._busy_until = end
         self.busy_ns += end - now_ns
         self.frames += 1
@@ -90,5 +97,5 @@ class VirtualCanBus:
             latency = self.latency_of(frame.can_id)
         if self._jitter:
             latency += self._rng.randint(0, self._jitter)
-        self._schedule(end + latency, self.deliver, frame, sender, tx_ns, end + latency)
+        self._events.push(end + latency, self.deliver, (frame, sender, tx_ns, end + latency))
         self.arbitrate_at = end if self._waiting else None

@@ -95,7 +95,7 @@ class VirtualTimeMaster:
         self.events = EventLog(log) if log is not None else None
         self.now = 0
         self._queue = EventQueue()
-        self.bus = VirtualCanBus(rig, self.schedule)
+        self.bus = VirtualCanBus(rig, self._queue)
         self.bus.deliver = self._deliver
         self._nodes: list[Node] = []
         self._unstarted: list[Node] = []
