@@ -25,7 +25,7 @@ import struct
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, cast
+from typing import Any, Final, cast
 
 from canopen.objectdictionary import ObjectDictionary, ODVariable, import_od
 from canopen.sdo import SdoAbortedError, SdoServer
@@ -42,20 +42,20 @@ WriteHook = Callable[[int], None]  # the decoded value; raise SdoAbortedError to
 
 #: ``_new_frame(Frame, (can_id, data, False, False))`` is ``Frame(can_id, data)`` without the
 #: named tuple's Python-level ``__new__`` (the hot path's one frame per TPDO).
-_new_frame = tuple.__new__
+_new_frame: Final = tuple.__new__
 
-PDO_INVALID = 1 << 31
-_COB_ID_MASK = 0x7FF  # 11-bit identifiers only (bit 29 = extended is refused)
-_EXTENDED = 1 << 29
+PDO_INVALID: Final = 1 << 31
+_COB_ID_MASK: Final = 0x7FF  # 11-bit identifiers only (bit 29 = extended is refused)
+_EXTENDED: Final = 1 << 29
 
 # CiA 301 SDO abort codes used here
-ABORT_UNSUPPORTED = 0x06010000  # unsupported access to an object
-ABORT_NOT_IN_OD = 0x06020000
-ABORT_CANNOT_MAP = 0x06040041
-ABORT_PDO_TOO_LONG = 0x06040042
-ABORT_SUBINDEX = 0x06090011
-ABORT_VALUE_RANGE = 0x06090030
-ABORT_DEVICE_STATE = 0x08000022
+ABORT_UNSUPPORTED: Final = 0x06010000  # unsupported access to an object
+ABORT_NOT_IN_OD: Final = 0x06020000
+ABORT_CANNOT_MAP: Final = 0x06040041
+ABORT_PDO_TOO_LONG: Final = 0x06040042
+ABORT_SUBINDEX: Final = 0x06090011
+ABORT_VALUE_RANGE: Final = 0x06090030
+ABORT_DEVICE_STATE: Final = 0x08000022
 
 _FORMATS: Mapping[int, str] = {
     0x01: "?", 0x02: "b", 0x03: "h", 0x04: "i", 0x05: "B", 0x06: "H", 0x07: "I", 0x08: "f",

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import random
 from collections import Counter
-from typing import Protocol
+from typing import Final, Protocol
 
 from mypy_extensions import mypyc_attr
 
@@ -40,8 +40,11 @@ from rig.canopen.supervision import Watchdog
 from rig.errors import FrameLengthError, ProtocolError
 from rig.rig_config import RigConfig
 
-_SYNC, _NMT, _RPDO1 = int(CobId.SYNC), int(CobId.NMT), int(CobId.DRIVE_RPDO1)
-_CONTROLLER_HB = int(CobId.CONTROLLER_HEARTBEAT)
+# Final: compiled, a C static each (a plain module global is a dict look-up per use)
+_SYNC: Final = int(CobId.SYNC)
+_NMT: Final = int(CobId.NMT)
+_RPDO1: Final = int(CobId.DRIVE_RPDO1)
+_CONTROLLER_HB: Final = int(CobId.CONTROLLER_HEARTBEAT)
 
 
 class PlantAccess(Protocol):

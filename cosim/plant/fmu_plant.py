@@ -26,7 +26,7 @@ from contextlib import contextmanager
 from functools import partial
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Literal
+from typing import Any, Final, Literal
 
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
@@ -44,10 +44,10 @@ try:  # the fast calls without ctypes: an extension of the compiled build (rig.c
 except ImportError:
     pass
 
-DEFAULT_STEP_NS = 1_000_000  # 1 ms communication step
-GRID_BATCH = 64  # most steps of one Plant.step_grid call
+DEFAULT_STEP_NS: Final = 1_000_000  # 1 ms communication step
+GRID_BATCH: Final = 64  # most steps of one Plant.step_grid call
 #: ``GRID_STATE(plant.grid_states, 48 * k)``: the six states after step k of ``step_grid``
-GRID_STATE = struct.Struct("6d").unpack_from
+GRID_STATE: Final = struct.Struct("6d").unpack_from
 
 
 @contextmanager

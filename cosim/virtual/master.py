@@ -55,17 +55,19 @@ class RunStats:
 class _Port:
     """One node's NodePort onto the master."""
 
-    __slots__ = ("_master", "_name", "_node", "_submit")
+    __slots__ = ("_bus", "_master", "_name", "_node", "_queue")
 
     def __init__(self, master: VirtualTimeMaster, node: Node) -> None:
         self._master, self._node, self._name = master, node, node.name
-        self._submit = master.bus.submit
+        # the master's own bus and queue: compiled, direct calls (a bound method stored
+        # here, or schedule's *args, went through Python's call protocol every frame)
+        self._bus, self._queue = master.bus, master._queue
 
     def send(self, frame: Frame) -> None:
-        self._submit(frame, self._name, self._master.now)
+        self._bus.submit(frame, self._name, self._master.now)
 
     def arm_timer(self, at_ns: int, tag: str) -> None:
-        self._master.schedule(at_ns, self._node.on_timer, tag, at_ns)
+        self._queue.push(at_ns, self._node.on_timer, (tag, at_ns))
 
     def now_ns(self) -> int:
         return self._master.now

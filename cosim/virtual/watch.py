@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import Final
 
 from rig.rig_config import NS, seconds_to_ns
 
-DEG = math.pi / 180
-PRUNED = "pruned: the ISE passed its bound"
+DEG: Final = math.pi / 180
+PRUNED: Final = "pruned: the ISE passed its bound"
 
 
 class EpisodeWatch:

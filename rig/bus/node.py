@@ -33,7 +33,7 @@ from rig.bus.frames import Frame
 from rig.errors import ProtocolError
 
 #: Added to a 29-bit ID in acceptance keys: no 11-bit ID has this bit.
-EXTENDED = 1 << 31
+EXTENDED: Final = 1 << 31
 #: The names of the plant side's device nodes (the simulated drive and encoders of
 #: cosim.devices, ``dip-rig drive``'s process), for the controller side that does not run them.
 PLANT_SIDE_NODES = frozenset({"drive", "encoder_lower", "encoder_upper"})

@@ -148,13 +148,13 @@ def error_register_for(error_code: int) -> int:
 # Encoders raise ProtocolError when a value does not fit its field; decoders when the frame
 # has the wrong length (CiA 301 would have the node send EMCY 0x8210 / 0x8220 then).
 
-_NMT = struct.Struct("<BB")
-_RPDO1 = struct.Struct("<Hh")  # 0x6040 controlword, 0x6071 target torque
-_DRIVE_TPDO1 = struct.Struct("<Hi")  # 0x6041 statusword, 0x6064 position actual value
-_DRIVE_TPDO2 = struct.Struct("<ih")  # 0x606C velocity actual value, 0x6077 torque actual value
-_ENCODER_TPDO1 = struct.Struct("<ii")  # 0x6004 position value, 0x6030.1 speed value
-_EMCY = struct.Struct("<HB5s")
-_HEARTBEAT = struct.Struct("<B")
+_NMT: Final = struct.Struct("<BB")
+_RPDO1: Final = struct.Struct("<Hh")  # 0x6040 controlword, 0x6071 target torque
+_DRIVE_TPDO1: Final = struct.Struct("<Hi")  # 0x6041 statusword, 0x6064 position actual value
+_DRIVE_TPDO2: Final = struct.Struct("<ih")  # 0x606C velocity, 0x6077 torque actual values
+_ENCODER_TPDO1: Final = struct.Struct("<ii")  # 0x6004 position value, 0x6030.1 speed value
+_EMCY: Final = struct.Struct("<HB5s")
+_HEARTBEAT: Final = struct.Struct("<B")
 _EMCY_MANUFACTURER_SIZE: Final = 5
 _MAX_NODE_ID: Final = 127
 

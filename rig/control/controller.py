@@ -14,6 +14,7 @@ keeps doing so; a drive in *Fault* is reset only with ``ControllerConfig.reenabl
 from __future__ import annotations
 
 from collections import Counter
+from typing import Final
 
 from mypy_extensions import mypyc_attr
 
@@ -47,16 +48,20 @@ from rig.errors import ProtocolError
 from rig.plant_state import STATE_NAMES
 from rig.rig_config import FEEDBACK_IDS, ControllerConfig, RigConfig
 
-_OPERATION_ENABLED_MASK, _OPERATION_ENABLED = STATUSWORD_PATTERNS[State.OPERATION_ENABLED]
-_ALL_FEEDBACK = 0b1111
-_SYNC = Frame(int(CobId.SYNC), encode_sync())
-_DRIVE_TPDO1, _DRIVE_TPDO2 = int(CobId.DRIVE_TPDO1), int(CobId.DRIVE_TPDO2)
-_DRIVE_RPDO1 = int(CobId.DRIVE_RPDO1)
-_ENC_LOWER, _ENC_UPPER = int(CobId.ENC_LOWER_TPDO1), int(CobId.ENC_UPPER_TPDO1)
-_EMCY_IDS = frozenset({int(CobId.DRIVE_EMCY), int(CobId.ENC_LOWER_EMCY),
+# Final: compiled, a C static each (a plain module global is a dict look-up per use)
+_OPERATION_ENABLED_MASK: Final = STATUSWORD_PATTERNS[State.OPERATION_ENABLED][0]
+_OPERATION_ENABLED: Final = STATUSWORD_PATTERNS[State.OPERATION_ENABLED][1]
+_ALL_FEEDBACK: Final = 0b1111
+_SYNC: Final = Frame(int(CobId.SYNC), encode_sync())
+_DRIVE_TPDO1: Final = int(CobId.DRIVE_TPDO1)
+_DRIVE_TPDO2: Final = int(CobId.DRIVE_TPDO2)
+_DRIVE_RPDO1: Final = int(CobId.DRIVE_RPDO1)
+_ENC_LOWER: Final = int(CobId.ENC_LOWER_TPDO1)
+_ENC_UPPER: Final = int(CobId.ENC_UPPER_TPDO1)
+_EMCY_IDS: Final = frozenset({int(CobId.DRIVE_EMCY), int(CobId.ENC_LOWER_EMCY),
                        int(CobId.ENC_UPPER_EMCY)})
-_QUICK_STOP = int(Command.QUICK_STOP)
-_FAULT = State.FAULT
+_QUICK_STOP: Final = int(Command.QUICK_STOP)
+_FAULT: Final = State.FAULT
 
 
 @mypyc_attr(allow_interpreted_subclasses=True)  # compiled: see rig.compiled

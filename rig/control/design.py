@@ -83,7 +83,8 @@ def place_gains(model: LinearModel, zeta: float, wn: float) -> Gains:
     if np.unique(np.round(poles, 9)).size < poles.size:
         raise ConfigError(f"zeta={zeta}, wn={wn} puts the dominant pair on a pendulum pole")
     K = place_single_input(model.A, model.B, poles)
-    return Gains(K=K, method="poles", poles=np.linalg.eigvals(model.A - model.B @ K),
+    closed_loop = np.linalg.eigvals(model.A - model.B @ K).astype(np.complex128)
+    return Gains(K=K, method="poles", poles=closed_loop,
                  description=f"pole placement zeta={zeta:g} wn={wn:g} rad/s")
 
 

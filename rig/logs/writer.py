@@ -71,10 +71,10 @@ OP_SUMMARY_OFFSET: Final = 0x0E
 OP_DATA_END: Final = 0x0F
 
 #: opcode, record length, channel id, sequence, log_time, publish_time: a message record's head.
-_MSG_HEAD = struct.Struct("<BQHIQQ").pack
+_MSG_HEAD: Final = struct.Struct("<BQHIQQ").pack
 _MSG_HEAD_SIZE: Final = 31
-_U32 = struct.Struct("<I").pack
-_U64 = struct.Struct("<Q").pack
+_U32: Final = struct.Struct("<I").pack
+_U64: Final = struct.Struct("<Q").pack
 _SEQ_MASK: Final = 0xFFFFFFFF
 
 _uint = {"type": "integer", "minimum": 0}
@@ -157,7 +157,7 @@ STATE_ROS1_MSG: Final = (
     + "".join(f"float64 {v.name:<8} # {v.description}, {v.unit}\n" for v in STATE)
     + "float64 force_n  # force applied to the cart, N\n"
     "bool at_limit    # the cart rests against an end stop of the track\n")
-STATE_ROS1 = struct.Struct("<7d?")
+STATE_ROS1: Final = struct.Struct("<7d?")
 
 
 def signal_schema(topic: str, keys: Sequence[str]) -> dict[str, Any]:
@@ -496,9 +496,9 @@ def _compressor(compression: str, zstd_level: int) -> Any:
 
 
 #: a whole /plant/state message record in ROS 1: _MSG_HEAD's fields, then STATE_ROS1's
-_STATE_ROS1_RECORD = struct.Struct("<BQHIQQ" + STATE_ROS1.format.removeprefix("<")).pack
+_STATE_ROS1_RECORD: Final = struct.Struct("<BQHIQQ" + STATE_ROS1.format.removeprefix("<")).pack
 _PAD: Final = tuple(bytes(8 - n) for n in range(9))
-_U4H = struct.Struct("<4H").unpack
+_U4H: Final = struct.Struct("<4H").unpack
 _pairs_cache: list[str] = []
 
 

@@ -35,7 +35,7 @@ def test_gains_match_scipy_over_the_tuning_box(params: PlantParams) -> None:
     # frictionless, the mirrored poles are eigenvalues of A: the case a plain inverse misses
     model = LinearModel.upright(params)
     rng = np.random.default_rng(7)
-    (z_lo, z_hi), (w_lo, w_hi) = ZETA_WN_BOUNDS
+    (z_lo, _), (w_lo, w_hi) = ZETA_WN_BOUNDS
     gain_err, pole_err = 0.0, 0.0
     for zeta, wn in [(z_lo, w_lo), (0.5, 1.0), (0.999999, 2.0)] + [
             (rng.uniform(z_lo, 0.99), rng.uniform(w_lo, w_hi)) for _ in range(200)]:
