@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 from cosim.plant.fmu_plant import Plant
 from cosim.plant.stepper import PlantStepper, StepObserver
@@ -234,7 +234,7 @@ class VirtualTimeMaster:
         stepper = self._stepper or self._start_plant()
         busy_before = self.bus.busy_ns
         queue, stats, bus = self._queue, self.stats, self.bus
-        step, advance = self._step, stepper.advance
+        step, advance, deliver = self._step, stepper.advance, bus.deliver
         # Ends at end_ns, or at a stop reason: the observer runs only in the grid steps of the
         # advance below (an event at t finds the plant on t's grid already). Not `while
         # stop_reason is None`: compiled, mypyc would trust that narrowing after advance too.
@@ -257,7 +257,12 @@ class VirtualTimeMaster:
                     break
             event = queue.pop()
             self.now = t
-            event.fn(*event.args)
+            if event.fn is deliver:  # a frame off the bus (most events): a direct call
+                args = event.args
+                self._deliver(cast(Frame, args[0]), cast(str, args[1]), cast(int, args[2]),
+                              cast(int, args[3]))
+            else:
+                event.fn(*event.args)
         if stepper.stop_reason is None:
             self._advance_plant(end_ns)
         self.now = stepper.plant_ns
