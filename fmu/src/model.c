@@ -8,21 +8,33 @@
 
 typedef struct { double M11, M12, M13, M22, M23, M33, r1, r2, r3; } MassSystem;
 
-static void mass_system(const Params *p, const double q[6], double F, MassSystem *ms) {
+/* The terms of the parameters alone, worked out once per model_advance rather than in each of
+ * its 16 derivatives a step (the same expressions, so the same bits). */
+typedef struct { double p1, p2, p3, M11, M22, M33; } Constants;
+
+static void constants_of(const Params *p, Constants *k) {
+    k->p1 = p->m1 * p->l1 + p->m2 * p->L1;
+    k->p2 = p->m2 * p->l2;
+    k->p3 = p->m2 * p->L1 * p->l2;
+    k->M11 = p->Mc + p->m1 + p->m2;
+    k->M22 = p->J1 + p->m1 * p->l1 * p->l1 + p->m2 * p->L1 * p->L1;
+    k->M33 = p->J2 + p->m2 * p->l2 * p->l2;
+}
+
+static void mass_system(const Params *p, const Constants *k, const double q[6], double F,
+                        MassSystem *ms) {
     const double th1 = q[1], th2 = q[2], dx = q[3], w1 = q[4], w2 = q[5];
-    const double p1 = p->m1 * p->l1 + p->m2 * p->L1;
-    const double p2 = p->m2 * p->l2;
-    const double p3 = p->m2 * p->L1 * p->l2;
+    const double p1 = k->p1, p2 = k->p2, p3 = k->p3;
     const double s1 = sin(th1), c1 = cos(th1), s2 = sin(th2), c2 = cos(th2);
     const double s12 = sin(th1 - th2), c12 = cos(th1 - th2);
     const double rel = w2 - w1; /* rate across the upper joint */
 
-    ms->M11 = p->Mc + p->m1 + p->m2;
+    ms->M11 = k->M11;
     ms->M12 = p1 * c1;
     ms->M13 = p2 * c2;
-    ms->M22 = p->J1 + p->m1 * p->l1 * p->l1 + p->m2 * p->L1 * p->L1;
+    ms->M22 = k->M22;
     ms->M23 = p3 * c12;
-    ms->M33 = p->J2 + p->m2 * p->l2 * p->l2;
+    ms->M33 = k->M33;
     ms->r1 = F - p->f * dx + p1 * s1 * w1 * w1 + p2 * s2 * w2 * w2;
     ms->r2 = p1 * p->g * s1 - p3 * s12 * w2 * w2 - p->b1 * w1 + p->b2 * rel;
     ms->r3 = p2 * p->g * s2 + p3 * s12 * w1 * w1 - p->b2 * rel;
@@ -52,9 +64,10 @@ static void solve_links(const MassSystem *ms, double a[3]) {
 
 /* Accelerations into acc; returns 1 while the end stop holds the cart (x'' = 0), which it does
  * only as long as the free motion would push the cart into it. */
-static int accelerations(const Params *p, const PlantState *s, double F, double acc[3]) {
+static int accelerations(const Params *p, const Constants *k, const PlantState *s, double F,
+                         double acc[3]) {
     MassSystem ms;
-    mass_system(p, s->q, F, &ms);
+    mass_system(p, k, s->q, F, &ms);
     solve3(&ms, acc);
     if (s->stop != 0 && acc[0] * s->stop >= 0.0) {
         solve_links(&ms, acc);
@@ -63,9 +76,10 @@ static int accelerations(const Params *p, const PlantState *s, double F, double 
     return 0;
 }
 
-static void derivative(const Params *p, const PlantState *s, double F, double dq[6]) {
+static void derivative(const Params *p, const Constants *k, const PlantState *s, double F,
+                       double dq[6]) {
     double acc[3];
-    const int held = accelerations(p, s, F, acc);
+    const int held = accelerations(p, k, s, F, acc);
     dq[0] = held ? 0.0 : s->q[3];
     dq[1] = s->q[4];
     dq[2] = s->q[5];
@@ -75,9 +89,9 @@ static void derivative(const Params *p, const PlantState *s, double F, double dq
 }
 
 /* Plastic impact at the stop: impulse P on the cart with M dq' = [P, 0, 0] and dx' -> 0. */
-static void impact(const Params *p, PlantState *s, int side) {
+static void impact(const Params *p, const Constants *k, PlantState *s, int side) {
     MassSystem ms;
-    mass_system(p, s->q, 0.0, &ms);
+    mass_system(p, k, s->q, 0.0, &ms);
     ms.r1 = 1.0; ms.r2 = 0.0; ms.r3 = 0.0;
     double z[3]; /* first column of M^-1 */
     solve3(&ms, z);
@@ -89,27 +103,29 @@ static void impact(const Params *p, PlantState *s, int side) {
     s->stop = side;
 }
 
-static void rk4_step(const Params *p, PlantState *s, double F, double h) {
+static void rk4_step(const Params *p, const Constants *c, PlantState *s, double F, double h) {
     double k1[6], k2[6], k3[6], k4[6];
     PlantState t = *s;
     int i;
-    derivative(p, s, F, k1);
+    derivative(p, c, s, F, k1);
     for (i = 0; i < 6; i++) t.q[i] = s->q[i] + 0.5 * h * k1[i];
-    derivative(p, &t, F, k2);
+    derivative(p, c, &t, F, k2);
     for (i = 0; i < 6; i++) t.q[i] = s->q[i] + 0.5 * h * k2[i];
-    derivative(p, &t, F, k3);
+    derivative(p, c, &t, F, k3);
     for (i = 0; i < 6; i++) t.q[i] = s->q[i] + h * k3[i];
-    derivative(p, &t, F, k4);
+    derivative(p, c, &t, F, k4);
     for (i = 0; i < 6; i++) s->q[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
 }
 
 void model_advance(const Params *p, PlantState *s, double F, double dt, int n) {
     const double h = dt / n;
+    Constants c;
+    constants_of(p, &c);
     for (int k = 0; k < n; k++) {
-        rk4_step(p, s, F, h);
+        rk4_step(p, &c, s, F, h);
         if (s->stop != 0 && fabs(s->q[0]) < p->track_limit) s->stop = 0; /* left the stop */
-        else if (s->q[0] > p->track_limit) impact(p, s, +1);
-        else if (s->q[0] < -p->track_limit) impact(p, s, -1);
+        else if (s->q[0] > p->track_limit) impact(p, &c, s, +1);
+        else if (s->q[0] < -p->track_limit) impact(p, &c, s, -1);
     }
 }
 
