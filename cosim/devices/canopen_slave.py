@@ -102,8 +102,8 @@ class SlaveDictionary:
     def __init__(self, eds: str | Path, node_id: int,
                  defaults: Mapping[Key, int] | None = None) -> None:
         self.node_id = node_id
-        self._eds = str(eds)
-        self.object_dictionary: ObjectDictionary = _definitions(self._eds, node_id)
+        self.eds = str(eds)
+        self.object_dictionary: ObjectDictionary = _definitions(self.eds, node_id)
         self._defaults = dict(defaults or {})
         self.values: dict[Key, bytes] = {}  # encoded, as SDO carries them
         self.live: dict[Key, LiveRead] = {}
@@ -150,7 +150,7 @@ class SlaveDictionary:
         """Restore objects ``first..last`` to their defaults (CiA 301 reset node: all,
         reset communication: 0x1000..0x1FFF)."""
         defaults, values = self._defaults, self.values
-        for key, var, eds_value in _eds_values(self._eds, self.node_id):
+        for key, var, eds_value in _eds_values(self.eds, self.node_id):
             if first <= key[0] <= last:
                 value = defaults.get(key)
                 values[key] = eds_value if value is None else var.encode_raw(value)
@@ -271,8 +271,29 @@ class Pdo:
     codec: PdoCodec
 
 
+#: read_pdos' results by (EDS, node, base, the stored bytes of the PDO parameters): every
+#: episode builds its devices afresh on the same few configurations, and reading them through
+#: the library's dictionary cost a device 0.4 M instructions. Pdo and PdoCodec are frozen.
+_PDO_CACHE: Final[dict[tuple[str, int, int, tuple[bytes, ...]], tuple[Pdo, ...]]] = {}
+_PDO_CACHE_SIZE: Final = 256
+
+
 def read_pdos(od: SlaveDictionary, comm_base: int) -> list[Pdo]:
     """The PDOs (RPDOs for 0x1400, TPDOs for 0x1800) the dictionary configures, in order."""
+    last = comm_base + 0x3FF  # communication and mapping parameters
+    if any(comm_base <= index <= last for index, _ in od.live):  # read live: not cacheable
+        return _read_pdos(od, comm_base)
+    key = (od.eds, od.node_id, comm_base,
+           tuple(v for (index, _), v in od.values.items() if comm_base <= index <= last))
+    found = _PDO_CACHE.get(key)
+    if found is None:
+        found = tuple(_read_pdos(od, comm_base))
+        if len(_PDO_CACHE) < _PDO_CACHE_SIZE:
+            _PDO_CACHE[key] = found
+    return list(found)
+
+
+def _read_pdos(od: SlaveDictionary, comm_base: int) -> list[Pdo]:
     pdos = []
     for n in range(512):
         comm = comm_base + n
