@@ -187,3 +187,25 @@ def test_bringup_reports_an_sdo_abort(rig: Rig) -> None:
                                            r"0x06090030"):
         bring_up(rig.network, rig.rig, node_ids=(NodeId.DRIVE,))
     assert rig.drive.nmt_state != 0x05
+
+
+def _tpdo1_keys(drive: SimulatedDrive) -> tuple[tuple[int, int], ...]:
+    from cosim.devices.canopen_slave import read_pdos
+    return read_pdos(drive.od, 0x1800)[0].codec.keys
+
+
+def test_a_remapped_pdo_is_the_devices_own_and_a_reset_restores_the_eds_mapping() -> None:
+    # read_pdos keeps its results per configuration: a device's remapping must not reach a
+    # fresh device of the same EDS, and its reset must bring the default mapping back
+    rig, plant = RigConfig(), StillPlant()
+    remapped, fresh = SimulatedDrive(rig, plant), SimulatedDrive(rig, plant)
+    default = _tpdo1_keys(fresh)
+    assert default == ((0x6041, 0), (0x6064, 0))  # drive.eds: statusword, position
+    od = remapped.od
+    for index, sub, value in [(0x1800, 1, 0x80000181), (0x1A00, 0, 0), (0x1A00, 1, 0x60410010),
+                              (0x1A00, 0, 1), (0x1800, 1, 0x181)]:
+        od.set_data(index, sub, od.variable(index, sub).encode_raw(value), check_writable=True)
+    assert _tpdo1_keys(remapped) == ((0x6041, 0),)
+    assert _tpdo1_keys(fresh) == default == _tpdo1_keys(SimulatedDrive(rig, plant))
+    od.reset(0x1000, 0x1FFF)  # NMT reset communication
+    assert _tpdo1_keys(remapped) == default
