@@ -106,9 +106,6 @@ class VirtualTimeMaster:
         self._observer = observer
         self._stepper: PlantStepper | None = None  # made when the plant starts (run)
         self._force = 0.0  # set before the plant started
-        # Steps the FMU to exactly t_ns: whole grid steps, then the part step to t_ns; before
-        # the plant starts, nothing (the plant waits at its start state).
-        self._advance_plant: Callable[[int], None] = lambda t_ns: None
         # The state at _state_ns: the drive and both encoders sample at each SYNC, and the
         # plant cannot move while the clock stands (a force set now acts after now).
         self._state_ns = -1
@@ -146,7 +143,6 @@ class VirtualTimeMaster:
                                start_ns=self.now)
         stepper.force = self._force
         self._stepper = stepper
-        self._advance_plant = stepper.advance
         self._state_ns = -1  # (a bring-up may have sampled the plant at this instant)
         self.stats.plant_start_ns = self.now
         return stepper
@@ -159,6 +155,13 @@ class VirtualTimeMaster:
     def schedule(self, at_ns: int, fn: Callable[..., None], *args: Any) -> None:
         """Call ``fn(*args)`` at ``at_ns``, after what was scheduled for then before."""
         self._queue.push(at_ns, fn, args)
+
+    def _advance_plant(self, t_ns: int) -> None:
+        """Step the FMU to exactly ``t_ns``: whole grid steps, then the part step to it; before
+        the plant starts, nothing (the plant waits at its start state)."""
+        stepper = self._stepper
+        if stepper is not None:
+            stepper.advance(t_ns)
 
     # --- PlantAccess for the plant-side nodes ----------------------------------------------
     def plant_state(self) -> tuple[float, float, float, float, float, float]:
@@ -234,7 +237,7 @@ class VirtualTimeMaster:
         stepper = self._stepper or self._start_plant()
         busy_before = self.bus.busy_ns
         queue, stats, bus = self._queue, self.stats, self.bus
-        step, advance, deliver = self._step, stepper.advance, bus.deliver
+        step, deliver = self._step, bus.deliver
         # Ends at end_ns, or at a stop reason: the observer runs only in the grid steps of the
         # advance below (an event at t finds the plant on t's grid already). Not `while
         # stop_reason is None`: compiled, mypyc would trust that narrowing after advance too.
@@ -252,7 +255,9 @@ class VirtualTimeMaster:
             if t > end_ns:
                 break
             if t >= stepper.next_grid:
-                advance(t - t % step)  # stepper.advance_to_grid(t), inlined
+                # stepper.advance_to_grid(t), inlined; called on the object, not through a
+                # local bound method (compiled, that went through Python's call protocol)
+                stepper.advance(t - t % step)
                 if stepper.stop_reason is not None:
                     break
             event = queue.pop()
@@ -262,7 +267,8 @@ class VirtualTimeMaster:
                 self._deliver(cast(Frame, args[0]), cast(str, args[1]), cast(int, args[2]),
                               cast(int, args[3]))
             else:
-                event.fn(*event.args)
+                fn = event.fn  # the attribute read natively (event.fn(...) looked it up by name)
+                fn(*event.args)
         if stepper.stop_reason is None:
             self._advance_plant(end_ns)
         self.now = stepper.plant_ns
