@@ -57,6 +57,8 @@ class VirtualCanBus:
         table = transmission_table(rig.bitrate)
         self._tx_ns = [table[n, ext] for ext in (False, True) for n in range(9)]
         self._latency: dict[int, int] = {}
+        # latency_of of each 11-bit ID, -1 until asked: a list index per frame, not a dict
+        self._std_latency = [-1] * 0x800
         self.deliver: Deliver = lambda frame, sender, tx, rx: None
         self.busy_ns = 0
         self.frames = 0
@@ -92,9 +94,13 @@ class VirtualCanBus:
         self._busy_until = end
         self.busy_ns += end - now_ns
         self.frames += 1
-        latency = self._latency.get(frame.can_id)  # latency_of, inlined
-        if latency is None:
-            latency = self.latency_of(frame.can_id)
+        cid = frame.can_id
+        if 0 <= cid < 0x800:
+            latency = self._std_latency[cid]
+            if latency < 0:
+                latency = self._std_latency[cid] = self.latency_of(cid)
+        else:
+            latency = self.latency_of(cid)
         if self._jitter:
             latency += self._rng.randint(0, self._jitter)
         self._events.push(end + latency, self.deliver, (frame, sender, tx_ns, end + latency))

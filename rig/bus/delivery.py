@@ -15,13 +15,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from rig.bus.frames import Frame
-from rig.bus.node import EXTENDED, Node, frame_key
+from rig.bus.node import Node, frame_key
 
 
 class Delivery:
     """The nodes that accept each key, in the order they were given."""
 
-    __slots__ = ("_receivers",)
+    __slots__ = ("_receivers", "_standard")
 
     def __init__(self, nodes: Sequence[Node]) -> None:
         receivers: dict[int, list[Node]] = {}
@@ -29,6 +29,12 @@ class Delivery:
             for key in node.accepts:
                 receivers.setdefault(key, []).append(node)
         self._receivers = {key: tuple(found) for key, found in receivers.items()}
+        # the same for the 11-bit IDs, by index: a list look-up per frame, not a dict's
+        empty: tuple[Node, ...] = ()
+        self._standard = [empty] * 0x800
+        for key, found_for_key in self._receivers.items():
+            if key < 0x800:
+                self._standard[key] = found_for_key
 
     def receivers(self, frame: Frame) -> tuple[Node, ...]:
         """Every node that accepts ``frame`` (its sender too, if it does)."""
@@ -38,8 +44,11 @@ class Delivery:
         """Hand ``frame`` to its receivers but ``sender`` as of ``rx_ns``; whether any
         node accepts it."""
         # frame_key, inline: this runs for every frame of every episode
-        found = self._receivers.get(frame.can_id | EXTENDED if frame.is_extended
-                                    else frame.can_id)
+        cid = frame.can_id
+        if frame.is_extended or not 0 <= cid < 0x800:
+            found = self._receivers.get(frame_key(frame), ())
+        else:
+            found = self._standard[cid]
         if not found:
             return False
         self.deliver_to(found, frame, sender, rx_ns)

@@ -6,7 +6,7 @@ import pytest
 
 from rig.bus.delivery import Delivery
 from rig.bus.frames import Frame
-from rig.bus.node import Node
+from rig.bus.node import EXTENDED, Node
 
 
 class _Listener(Node):
@@ -33,6 +33,15 @@ def test_29_bit_and_11_bit_identifiers_never_match() -> None:
     delivery.deliver(Frame(0x201, bytes(4), is_extended=True), "x", 1)
     assert node.got == []
     assert delivery.receivers(Frame(0x201, bytes(4))) == (node,)
+    # and the other way: a 29-bit acceptor gets the 29-bit frame only, also for an ID that
+    # fits 11 bits (the 11-bit ones are looked up by index, the rest by key)
+    wide = _Listener("w", {0x201 | EXTENDED, 0x1ABCDEF | EXTENDED})
+    delivery = Delivery([node, wide])
+    assert delivery.deliver(Frame(0x201, bytes(4)), "x", 2)
+    assert delivery.deliver(Frame(0x201, bytes(4), is_extended=True), "x", 3)
+    assert delivery.deliver(Frame(0x1ABCDEF, b"", is_extended=True), "x", 4)
+    assert not delivery.deliver(Frame(0x1ABCDEF, b""), "x", 5)  # no 11-bit frame has it
+    assert (node.got, wide.got) == ([(0x201, 2)], [(0x201, 3), (0x1ABCDEF, 4)])
 
 
 class _ClassNamed(Node):
