@@ -97,8 +97,9 @@ class PlantStepper:
                     if log is not None:
                         t_log = grid + self._offset
                         log.plant_state(t_log, s, force, limits[k] != 0)
-                        if t_log >= self._show_at:
-                            self._show_at = self._view.show(t_log, s)  # type: ignore[union-attr]
+                        view = self._view  # there whenever log is
+                        if view is not None and t_log >= self._show_at:
+                            self._show_at = view.show(t_log, s)
                     if observer is not None and self.stop_reason is None:
                         self.stop_reason = observer(grid - start, s)
                         if self.stop_reason is not None:
