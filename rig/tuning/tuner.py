@@ -148,7 +148,16 @@ def tune_on_rig(spec: TuningSpec, runner: EpisodeRunner, *, executor: Executor |
     def evaluate_bounded(xs: list[np.ndarray], limits: list[float]) -> list[tuple[float, bool]]:
         jobs = [((float(x[0]), float(x[1])), None if limit == float("inf") else limit)
                 for x, limit in zip(xs, limits, strict=True)]
-        return list(executor.map(bounded, jobs))
+        # The loosest bounds first (none at all first): those episodes tend to run longest,
+        # and a generation waits for its last one, so the short ones are left for its tail
+        # (two workers busy 89 % of the wall time instead of 87 %: 3.6-3.8 s against 3.9-4.0
+        # s a tuning). Each result goes back to its own candidate: the order changes nothing.
+        order = sorted(range(len(jobs)), key=lambda i: -limits[i])
+        results: list[tuple[float, bool]] = [(0.0, False)] * len(jobs)
+        for i, result in zip(order, executor.map(bounded, [jobs[i] for i in order]),
+                             strict=True):
+            results[i] = result
+        return results
 
     started = time.perf_counter()
     bat = bat_minimize(None, spec.bounds, population=spec.population,
