@@ -56,19 +56,24 @@ class VirtualCanBus:
         # by data length, then extended (+9): a list, where a dict wanted a tuple key hashed
         table = transmission_table(rig.bitrate)
         self._tx_ns = [table[n, ext] for ext in (False, True) for n in range(9)]
-        self._latency: dict[int, int] = {}
-        # latency_of of each 11-bit ID, -1 until asked: a list index per frame, not a dict
+        # latency_of's answers: an 11-bit ID's by list index (-1 until asked), others by key
         self._std_latency = [-1] * 0x800
+        self._latency: dict[int, int] = {}
         self.deliver: Deliver = lambda frame, sender, tx, rx: None
         self.busy_ns = 0
         self.frames = 0
         self.max_queue = 0
 
     def latency_of(self, can_id: int) -> int:
-        ns = self._latency.get(can_id)
-        if ns is None:
-            ns = self._latency[can_id] = self.rig.latency_ns(can_id)
-        return ns
+        if 0 <= can_id < 0x800:
+            ns = self._std_latency[can_id]
+            if ns < 0:
+                ns = self._std_latency[can_id] = self.rig.latency_ns(can_id)
+            return ns
+        found = self._latency.get(can_id)
+        if found is None:
+            found = self._latency[can_id] = self.rig.latency_ns(can_id)
+        return found
 
     def submit(self, frame: Frame, sender: str, now_ns: int) -> None:
         """A node queues a frame at ``now_ns``."""
@@ -94,13 +99,7 @@ class VirtualCanBus:
         self._busy_until = end
         self.busy_ns += end - now_ns
         self.frames += 1
-        cid = frame.can_id
-        if 0 <= cid < 0x800:
-            latency = self._std_latency[cid]
-            if latency < 0:
-                latency = self._std_latency[cid] = self.latency_of(cid)
-        else:
-            latency = self.latency_of(cid)
+        latency = self.latency_of(frame.can_id)
         if self._jitter:
             latency += self._rng.randint(0, self._jitter)
         self._events.push(end + latency, self.deliver, (frame, sender, tx_ns, end + latency))

@@ -43,7 +43,7 @@ class Delivery:
     def deliver(self, frame: Frame, sender: str, rx_ns: int) -> bool:
         """Hand ``frame`` to its receivers but ``sender`` as of ``rx_ns``; whether any
         node accepts it."""
-        # frame_key, inline: this runs for every frame of every episode
+        # this runs for every frame of every episode: an 11-bit ID by list index
         cid = frame.can_id
         if frame.is_extended or not 0 <= cid < 0x800:
             found = self._receivers.get(frame_key(frame), ())

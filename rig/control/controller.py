@@ -59,7 +59,7 @@ _DRIVE_RPDO1: Final = int(CobId.DRIVE_RPDO1)
 _ENC_LOWER: Final = int(CobId.ENC_LOWER_TPDO1)
 _ENC_UPPER: Final = int(CobId.ENC_UPPER_TPDO1)
 _EMCY_IDS: Final = frozenset({int(CobId.DRIVE_EMCY), int(CobId.ENC_LOWER_EMCY),
-                       int(CobId.ENC_UPPER_EMCY)})
+                              int(CobId.ENC_UPPER_EMCY)})
 _QUICK_STOP: Final = int(Command.QUICK_STOP)
 _FAULT: Final = State.FAULT
 
