@@ -43,7 +43,8 @@ def run_realtime_episode(cfg: EpisodeConfig, bus: BusOptions, *, log_path: Path 
     with Plant(step_ns=cfg.sim.plant_step_ns) as plant:
         plant.start(cfg.params, cfg.initial_state())
         with (open_bus(bus) as can_bus,
-              open_log(log_path, state_encoding="ros1", frame_id=bus.channel) as log):
+              open_log(log_path, state_encoding="ros1", signal_encoding="ros1",
+                       frame_id=bus.channel) as log):
             clock = RunClock()
             side = PlantSide.build(plant, cfg, log)
             controller, master = ControllerNode(cfg.rig, cfg.controller), NetworkMaster()

@@ -236,7 +236,8 @@ def run_drive(run: PlantRunConfig, bus: BusOptions, *, log_path: Path | None = N
     with Plant(step_ns=run.sim.plant_step_ns) as plant:
         plant.start(run.params, run.initial_state())
         with (open_bus(bus) as can_bus,
-              open_log(log_path, state_encoding="ros1", frame_id=bus.channel) as log):
+              open_log(log_path, state_encoding="ros1", signal_encoding="ros1",
+                       frame_id=bus.channel) as log):
             clock = RunClock(epoch_ns, clock_offset_ns)
             side = PlantSide.build(plant, run, log)
             nodes, faults = with_faults(side.nodes, run.rig, inject=inject_faults,

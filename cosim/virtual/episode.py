@@ -170,9 +170,10 @@ def run_episode(cfg: EpisodeConfig, *, plant: Plant | None = None, log_path: Pat
     if controller.rig != cfg.rig:
         raise ConfigError("the controller node was built for another rig configuration")
     with plant_for(plant, cfg.sim.plant_step_ns) as plant:
-        # ros1 plant states: exact doubles, ~4x cheaper than JSON, and Foxglove decodes them
-        log = (RunLogWriter(log_path, chunk_size=chunk_size, state_encoding="ros1")
-               if log_path else None)
+        # ros1 plant states and signals: exact doubles, 4-10x cheaper than JSON, and Foxglove
+        # decodes them; the frames stay JSON (can_msgs/Frame, as DESIGN.md has them)
+        log = (RunLogWriter(log_path, chunk_size=chunk_size, state_encoding="ros1",
+                            signal_encoding="ros1") if log_path else None)
         try:
             plant.start(cfg.params, cfg.initial_state())
             if log is not None:

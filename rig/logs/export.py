@@ -5,7 +5,6 @@ ASC or BLF through python-can's own writers, decoded signals to CSV.
 from __future__ import annotations
 
 import csv
-import json
 import os
 from datetime import datetime
 from pathlib import Path
@@ -13,7 +12,7 @@ from typing import Any
 
 from rig.errors import ConfigError, LogFormatError
 from rig.logs.output_file import whole_or_absent
-from rig.logs.reader import channels, read_topics
+from rig.logs.reader import channels, read_topics, signal_keys
 
 PathLike = str | os.PathLike[str]
 
@@ -103,14 +102,6 @@ def export_frames(log: PathLike, out: PathLike) -> int:
     return count
 
 
-def _signal_keys(schema: bytes, topic: str) -> list[str]:
-    try:
-        keys = json.loads(schema)["properties"]
-    except (ValueError, KeyError, TypeError) as exc:
-        raise LogFormatError(f"signal topic {topic!r} has no usable JSON schema") from exc
-    return [str(k) for k in keys]
-
-
 def export_signals_csv(
     log: PathLike, csv_path: PathLike, topics: list[str] | None = None
 ) -> int:
@@ -129,7 +120,7 @@ def export_signals_csv(
         info = infos.get(topic)
         if info is None:
             raise LogFormatError(f"{os.fspath(log)} has no topic {topic!r}")
-        for key in _signal_keys(info.schema, topic):
+        for key in signal_keys(info):
             if key not in columns:
                 columns.append(key)
     rows = 0

@@ -79,7 +79,8 @@ def merge_logs(paths: Sequence[PathLike], out: PathLike,
     events.sort(key=lambda e: (e[0], e[1], e[2]))
     records = _merged_metadata(sides, base)  # sides that disagree fail before out is touched
     channel = records.get("config", {}).get("bus.channel", "can0")  # the frames' interface
-    with RunLogWriter(out, state_encoding="ros1", frame_id=channel) as log:
+    with RunLogWriter(out, state_encoding="ros1", signal_encoding="ros1",
+                      frame_id=channel) as log:
         for name, record in records.items():
             log.metadata(name, record)
         ids = _copy_channels(log, copied)

@@ -293,16 +293,43 @@ def _require_frames(scan: _Scan) -> int:
     raise LogFormatError(f"{scan.path}: no {TOPIC_FRAMES} channel, not a dip-rig run log")
 
 
+def signal_keys(info: ChannelInfo) -> tuple[str, ...]:
+    """The keys of a signal (or JSON plant-state) topic in the order the writer put them, from
+    its schema: a JSON schema's properties, or a ROS 1 definition's float64 fields."""
+    try:
+        if info.schema_encoding == "ros1msg":
+            fields = [line.split("#", 1)[0].split() for line in info.schema.decode().splitlines()]
+            keys = tuple(f[1] for f in fields if f)
+            if not keys or any(len(f) != 2 or f[0] != "float64" for f in fields if f):
+                raise ValueError("a signal topic's ROS 1 fields are float64 alone")
+            return keys
+        return tuple(str(k) for k in json.loads(info.schema)["properties"])
+    except (ValueError, KeyError, TypeError) as exc:
+        raise LogFormatError(f"topic {info.topic!r} has no usable schema "
+                             f"({info.schema_encoding or 'none'}): {exc}") from exc
+
+
+def _keys(scan: _Scan, info: ChannelInfo) -> tuple[str, ...]:
+    try:
+        return signal_keys(info)
+    except LogFormatError as exc:
+        raise LogFormatError(f"{scan.path}: {exc}") from exc
+
+
 def _decoder(scan: _Scan, info: ChannelInfo) -> Any:
     if info.message_encoding == "json" and info.kind in ("plant_state", "signals"):
         # The writer leaves non-finite numbers out (JSON has none): give them back as NaN.
-        keys = tuple(json.loads(info.schema)["properties"])
+        keys = _keys(scan, info)
         return lambda data: {k: math.nan for k in keys} | json.loads(data)
     if info.message_encoding == "json":
         return json.loads
     if info.message_encoding == "ros1" and info.kind == "plant_state":
         keys = (*STATE_NAMES, "force_n", "at_limit")
         return lambda data: dict(zip(keys, STATE_ROS1.unpack(data), strict=True))
+    if info.message_encoding == "ros1" and info.kind == "signals":
+        keys = _keys(scan, info)
+        unpack = struct.Struct(f"<{len(keys)}d").unpack
+        return lambda data: dict(zip(keys, unpack(data), strict=True))
     raise LogFormatError(
         f"{scan.path}: topic {info.topic!r} has message encoding {info.message_encoding!r}, "
         "which this reader does not decode")
@@ -375,13 +402,7 @@ def read_topics(
             if entry is not None:
                 yield entry[0], ev.log_time, _decode(scan, entry[1], ev, entry[0])
         elif isinstance(ev, ChannelInfo) and (wanted is None or ev.topic in wanted):
-            try:
-                decoders[ev.channel_id] = (ev.topic, _decoder(scan, ev))
-            except (ValueError, KeyError, TypeError) as exc:
-                if isinstance(exc, LogFormatError):
-                    raise
-                raise LogFormatError(
-                    f"{scan.path}: topic {ev.topic!r} has an unusable JSON schema") from exc
+            decoders[ev.channel_id] = (ev.topic, _decoder(scan, ev))
     _require_frames(scan)
     missing = (wanted or set()) - {info.topic for info in scan.channels.values()}
     if missing:

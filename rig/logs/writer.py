@@ -7,7 +7,9 @@ Layout of a dip-rig log (MCAP profile ``"dip-rig"``; every time is integer ns of
   ``tx_ns``, ``rx_ns`` and ``sender``. MCAP ``log_time`` = rx_ns, ``publish_time`` = tx_ns.
 - ``/plant/state``: the FMU's true state (m, rad, m/s, rad/s), applied force (N) and
   ``at_limit``; JSON, or packed ROS 1 (``state_encoding="ros1"``: exact and 4x cheaper).
-- any signal topic: JSON, one channel per topic, its schema made from the first message's keys.
+- any signal topic: one channel per topic, its schema made from the first message's keys;
+  JSON, or packed ROS 1 float64 fields (``signal_encoding="ros1"``: exact, NaN kept, 1/10 of
+  the cost).
 - metadata records: the run's configuration and provenance, and ``summary`` written by
   :meth:`RunLogWriter.close`.
 
@@ -34,10 +36,12 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import struct
 import zlib
 from array import array
 from collections.abc import Mapping, Sequence
+from functools import cache
 from importlib.metadata import PackageNotFoundError, version
 from types import TracebackType
 from typing import IO, Any, Final, Literal, cast
@@ -53,7 +57,8 @@ TOPIC_STATE: Final = "/plant/state"
 KIND_KEY: Final = "dip_rig.kind"
 
 Compression = Literal["zstd", "lz4", "none"]
-StateEncoding = Literal["json", "ros1"]
+#: How ``/plant/state`` and the signal topics store their numbers: JSON text, or packed ROS 1.
+Encoding = Literal["json", "ros1"]
 
 MAGIC: Final = b"\x89MCAP0\r\n"
 OP_HEADER: Final = 0x01
@@ -173,7 +178,28 @@ def signal_schema(topic: str, keys: Sequence[str]) -> dict[str, Any]:
     }
 
 
-def _library() -> str:
+@cache
+def signal_ros1_type(topic: str) -> str:
+    """The ROS 1 type name of a signal topic's messages: ``dip_rig/Signals`` and the topic's
+    words (``/controller/command``: ``dip_rig/SignalsControllerCommand``); a ROS 1 type is
+    ``package/Name``, no more slashes."""
+    return "dip_rig/Signals" + "".join(w[:1].upper() + w[1:]
+                                       for w in re.split(r"[^A-Za-z0-9]+", topic))
+
+
+def signal_ros1_msg(topic: str, keys: Sequence[str]) -> str:
+    """The ROS 1 message definition of a signal topic whose messages carry ``keys``: one
+    little-endian float64 each, in this order."""
+    return (f"# decoded signals of {topic}, as logged (NaN and inf kept)\n"
+            + "".join(f"float64 {k}\n" for k in keys))
+
+
+#: A ROS 1 field name (what a ros1msg definition can name a field).
+_ROS1_FIELD: Final = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
+
+
+@cache
+def _library() -> str:  # once a process, as rig.logs.run_meta's versions (0.4 ms a writer)
     try:
         return f"dip-rig/{version('dip-rig')} (rig.logs.writer)"
     except PackageNotFoundError:
@@ -510,14 +536,17 @@ def _pairs() -> list[str]:
 
 
 class _SignalChannel:
-    __slots__ = ("channel_id", "entries", "fmt", "keys", "seq")
+    """One signal topic's channel: its keys in order, and its JSON template or ROS 1 packer."""
+
+    __slots__ = ("channel_id", "entries", "fmt", "keys", "pack", "seq")
 
     def __init__(self, channel_id: int, entries: list[int], keys: tuple[str, ...],
-                 fmt: str) -> None:
+                 fmt: str, pack: Any) -> None:
         self.channel_id = channel_id
         self.entries = entries
         self.keys = keys
-        self.fmt = fmt
+        self.fmt = fmt  # JSON
+        self.pack = pack  # ROS 1: struct.Struct("<Nd").pack; None for JSON
         self.seq = 0
 
 
@@ -536,9 +565,11 @@ class RunLogWriter(McapFileWriter):
     2/3 of the cost of 17, which round-trips every double exactly. JSON has no NaN or inf: a
     non-finite value is left out of its message and read back as NaN. ``state_encoding="ros1"``
     stores ``/plant/state`` as packed doubles instead (exact, NaN kept, ~1 us instead of
-    ~3.5-5 us). ``frame_id`` is the interface name put in each frame's header; ``zstd_level``
-    -1 is the fastest level that still compresses well (3 saves 10% of the bytes for 10% more
-    time per frame).
+    ~3.5-5 us), ``signal_encoding="ros1"`` each signal topic whose keys are ROS 1 field names
+    (a letter, then letters, digits and ``_``; a topic with other keys stays JSON, so no key
+    name can stop a run; the readers decode both). ``frame_id`` is the interface name
+    put in each frame's header; ``zstd_level`` -1 is the fastest level that still compresses
+    well (3 saves 10% of the bytes for 10% more time per frame).
 
     SIGKILL loses at most the open chunk: under ``chunk_size`` bytes of message records (see
     the module docstring: at most 327 frames at the default 64 KiB).
@@ -553,12 +584,15 @@ class RunLogWriter(McapFileWriter):
         zstd_level: int = -1,
         float_digits: int = 12,
         frame_id: str = "can0",
-        state_encoding: StateEncoding = "json",
+        state_encoding: Encoding = "json",
+        signal_encoding: Encoding = "json",
     ) -> None:
         if not isinstance(float_digits, int) or not 1 <= float_digits <= 17:
             raise ConfigError(f"float_digits must be 1..17, not {float_digits!r}")
-        if state_encoding not in ("json", "ros1"):
-            raise ConfigError(f"state_encoding must be 'json' or 'ros1', not {state_encoding!r}")
+        for name, value in (("state_encoding", state_encoding),
+                            ("signal_encoding", signal_encoding)):
+            if value not in ("json", "ros1"):
+                raise ConfigError(f"{name} must be 'json' or 'ros1', not {value!r}")
         super().__init__(path, profile=PROFILE, chunk_size=chunk_size,
                          compression=compression, zstd_level=zstd_level)
         try:
@@ -590,6 +624,7 @@ class RunLogWriter(McapFileWriter):
         self._state_false = "{" + fields + ',"at_limit":false}'
         self._state_true = "{" + fields + ',"at_limit":true}'
         self._state_ros1 = state_encoding == "ros1"
+        self._signals_ros1 = signal_encoding == "ros1"
         self._signals: dict[str, _SignalChannel] = {}
         self._exit = "ok"
 
@@ -705,8 +740,10 @@ class RunLogWriter(McapFileWriter):
             if len(values) != len(ch.keys):
                 raise KeyError(f"{len(values)} values for {len(ch.keys)} keys")
             vals = tuple(map(values.__getitem__, ch.keys))
-            total = sum(vals)
-            if total - total == 0.0:
+            pack = ch.pack
+            if pack is not None:
+                body = pack(*vals)
+            elif (total := sum(vals)) - total == 0.0:
                 body = (ch.fmt % vals).encode()
             else:
                 body = ("{" + ",".join(f"{json.dumps(k)}:{self._float % float(v)}"
@@ -835,13 +872,19 @@ class RunLogWriter(McapFileWriter):
                               f"{TOPIC_FRAMES} and {TOPIC_STATE}")
         if not keys or not all(isinstance(k, str) for k in keys):
             raise ConfigError(f"signals on {topic!r} need at least one value, keyed by str")
-        schema_id = self.register_schema(
-            f"dip_rig/Signals{topic}", "jsonschema",
-            json.dumps(signal_schema(topic, keys)).encode())
-        channel_id = self.register_channel(topic, "json", schema_id, {KIND_KEY: "signals"})
-        # json.dumps escapes the keys; "%" must be doubled for the %-template.
-        fmt = "{" + ",".join(f"{json.dumps(k).replace('%', '%%')}:{self._float}"
-                             for k in keys) + "}"
-        ch = _SignalChannel(channel_id, self._idx[channel_id], keys, fmt)
+        if self._signals_ros1 and all(_ROS1_FIELD.match(k) for k in keys):
+            schema_id = self.register_schema(signal_ros1_type(topic), "ros1msg",
+                                             signal_ros1_msg(topic, keys).encode())
+            encoding, fmt, pack = "ros1", "", struct.Struct(f"<{len(keys)}d").pack
+        else:
+            schema_id = self.register_schema(
+                f"dip_rig/Signals{topic}", "jsonschema",
+                json.dumps(signal_schema(topic, keys)).encode())
+            # json.dumps escapes the keys; "%" must be doubled for the %-template.
+            encoding, pack = "json", None
+            fmt = "{" + ",".join(f"{json.dumps(k).replace('%', '%%')}:{self._float}"
+                                 for k in keys) + "}"
+        channel_id = self.register_channel(topic, encoding, schema_id, {KIND_KEY: "signals"})
+        ch = _SignalChannel(channel_id, self._idx[channel_id], keys, fmt, pack)
         self._signals[topic] = ch
         return ch

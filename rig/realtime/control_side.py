@@ -188,7 +188,8 @@ def run_control(rig: RigConfig, controller: ControllerConfig, bus: BusOptions, *
     # silence between its last SDO request and the loop's first frame
     fields, versions = realtime_fields(clock, bus, delay_made_by, "control"), library_versions()
     brought_up: dict[str, Any] | None = None
-    with open_bus(bus) as can_bus, open_log(log_path, frame_id=bus.channel) as log:
+    with (open_bus(bus) as can_bus,
+          open_log(log_path, frame_id=bus.channel, signal_encoding="ros1") as log):
         if bringup is not None:  # its frames logged too: nothing on the wire goes unlogged
             recorder = None if log is None else BringupRecorder(log, clock)
             report, seconds = bring_up_devices(can_bus, rig, bringup, startup_timeout_s,

@@ -204,6 +204,55 @@ def test_exact_state_options_round_trip_every_double(tmp_path: Path, kw: dict[st
             assert got == want
 
 
+def test_ros1_signals_and_states_are_the_doubles_logged_as_foxgloves_decoder_reads_them(
+        tmp_path: Path) -> None:
+    """``signal_encoding="ros1"``: every double back bit for bit (NaN, inf, -0.0, subnormal),
+    through the rig's reader and through mcap_ros1 (Foxglove's ROS 1 decoder for MCAP, which
+    parses the logged ros1msg definition on its own); a topic whose keys are no ROS 1 field
+    names stays JSON and reads back the same way as before."""
+    from mcap_ros1.decoder import DecoderFactory
+
+    odd = (math.nan, math.inf, -math.inf, -0.0, 5e-324, 1.0000000000000002, -1e308)
+    sent = [(k * 1000, {"torque_nm": 0.1 * k - 0.35, "force_n": odd[k % len(odd)],
+                        "enabled": float(k % 2)}) for k in range(20)]
+    path = tmp_path / "ros1.mcap"
+    with RunLogWriter(path, state_encoding="ros1", signal_encoding="ros1") as log:
+        log.plant_state(0, odd[:6], odd[6], True)
+        for t, values in sent:
+            log.signals("/ctrl/command", t, values)
+        log.signals("/ctrl/odd keys", 5, {"theta1.deg": 1.5, "2nd": -2.0})
+
+    def bits(values: list[float]) -> bytes:
+        return struct.pack(f"<{len(values)}d", *values)
+
+    keys = ["torque_nm", "force_n", "enabled"]
+    got = list(mcap_read.read_topic(path, "/ctrl/command"))
+    assert [t for t, _ in got] == [t for t, _ in sent]
+    assert [bits([m[k] for k in keys]) for _, m in got] == \
+        [bits([v[k] for k in keys]) for _, v in sent]
+    assert list(mcap_read.read_topic(path, "/ctrl/odd keys")) == [
+        (5, {"theta1.deg": 1.5, "2nd": -2.0})]
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        assert summary is not None
+        decoded: dict[str, tuple[Any, Any, list[Any]]] = {
+            ch.topic: (summary.schemas[ch.schema_id], ch, []) for ch in summary.channels.values()}
+        for _, ch, _, msg in reader.iter_decoded_messages(topics=["/ctrl/command",
+                                                                   TOPIC_STATE]):
+            decoded[ch.topic][2].append(msg)
+    schema, channel, msgs = decoded["/ctrl/command"]
+    assert (schema.name, schema.encoding, channel.message_encoding) == (
+        "dip_rig/SignalsCtrlCommand", "ros1msg", "ros1")
+    assert [bits([getattr(m, k) for k in keys]) for m in msgs] == \
+        [bits([v[k] for k in keys]) for _, v in sent]
+    (state,) = decoded[TOPIC_STATE][2]
+    assert bits([state.x, state.theta1, state.theta2, state.dx, state.dtheta1, state.dtheta2,
+                 state.force_n]) == bits(list(odd)) and state.at_limit is True
+    schema, channel, _ = decoded["/ctrl/odd keys"]
+    assert (schema.encoding, channel.message_encoding) == ("jsonschema", "json")
+
+
 @pytest.mark.parametrize("compression", ["lz4", "none"])
 def test_other_compressions(tmp_path: Path, compression: Any) -> None:
     path = tmp_path / f"{compression}.mcap"
