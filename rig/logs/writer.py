@@ -38,7 +38,6 @@ import math
 import os
 import re
 import struct
-import zlib
 from array import array
 from collections.abc import Mapping, Sequence
 from functools import cache
@@ -48,6 +47,7 @@ from typing import IO, Any, Final, Literal, cast
 
 from rig.bus.frames import Frame, TimedFrame
 from rig.errors import ConfigError, LogFormatError
+from rig.logs.crc import crc32
 from rig.plant_state import STATE, STATE_NAMES
 
 PROFILE: Final = "dip-rig"
@@ -403,7 +403,7 @@ class McapFileWriter:
             self._fh.flush()
         self._pos += len(data)
         if self._in_data:
-            self._crc = zlib.crc32(data, self._crc)
+            self._crc = crc32(data, self._crc)
 
     def _close_file(self) -> None:
         if self._owns_file:
@@ -426,7 +426,7 @@ class McapFileWriter:
         t_min = min(min(v[0::2]) for v in idx.values() if v)
         t_max = max(max(v[0::2]) for v in idx.values() if v)
         comp = self._compress(data)
-        crc = zlib.crc32(data) if self._chunk_crc else 0
+        crc = crc32(data) if self._chunk_crc else 0
         chunk = _record(
             OP_CHUNK,
             struct.pack("<QQQI", t_min, t_max, len(data), crc) + _str(self._compression_name)
@@ -500,7 +500,7 @@ class McapFileWriter:
         parts.extend(summary_offsets)
         parts.append(struct.pack("<BQQQ", OP_FOOTER, 20, start, at))
         body = b"".join(parts)
-        return body + _U32(zlib.crc32(body)) + MAGIC
+        return body + _U32(crc32(body)) + MAGIC
 
 
 _BIG_ENDIAN: Final = struct.pack("=H", 1) == b"\x00\x01"
