@@ -194,7 +194,9 @@ def test_the_predictor_is_the_controller_on_the_bus(model: LinearModel, lqr: Con
     K = np.asarray(lqr.gains)
     depth = int(loop // PERIOD_S) + 1
     static_differs = 0
-    checked = range(depth + 50, len(sent), 97)
+    # every 29th command (66): with every 97th (20), the static law differed in 10 or 11,
+    # so a change in the last bits of the plant could tip the count; here in 43 of 66
+    checked = range(depth + 50, len(sent), 29)
     for n in checked:
         in_flight = forces[n - depth:n][::-1]  # u[n-1], u[n-2], ...
         x_pred = _predict_by_ode(model, measured[n], in_flight, loop, PERIOD_S)
