@@ -62,7 +62,8 @@ class PlantStepper:
         self._show_at = 0  # log time of the next state the view shows
         if log is not None:
             t0 = self.plant_ns + log_offset_ns
-            self._view = PlantView(log, plant.params, origin_ns=t0)
+            self._view = PlantView(log, plant.params, origin_ns=t0,
+                                   angles_encoding=log.signal_encoding)
             self._show_at = self._view.show(t0, plant.state())
 
     def advance_to_grid(self, t_ns: int) -> None:

@@ -10,8 +10,8 @@ angles in degrees, and one ``foxglove.Log`` line per event.
 - ``/plant/scene`` (``foxglove.SceneUpdate``, JSON): one message at the plant's start: a track,
   the cart (a cube) and the links (cylinders), each locked to its frame, so the transforms
   alone move them.
-- ``/plant/angles`` (``dip_rig/PlantAngles``, JSON): ``theta1_deg``, ``theta2_deg``,
-  ``joint_deg`` (theta2 - theta1) and ``x_m``, for plots.
+- ``/plant/angles`` (``dip_rig/PlantAngles``, JSON, or ROS 1 where the run's signals are):
+  ``x_m``, ``theta1_deg``, ``theta2_deg`` and ``joint_deg`` (theta2 - theta1), for plots.
 - ``/log`` (``foxglove.Log``, JSON): one message per ``/events`` record (rig.logs.events
   writes both), with a level and a readable line.
 
@@ -26,11 +26,12 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 from collections.abc import Mapping
 from typing import Any, Final
 
 from rig.logs.foxglove_schemas import SCHEMAS
-from rig.logs.writer import KIND_KEY, McapFileWriter
+from rig.logs.writer import KIND_KEY, Encoding, McapFileWriter
 from rig.plant_params import PlantParams
 
 TOPIC_TF: Final = "/plant/tf"
@@ -60,6 +61,12 @@ ANGLES_SCHEMA: Final[dict[str, Any]] = {
     "additionalProperties": False,
 }
 
+#: ``/plant/angles`` as ROS 1 (``angles_encoding="ros1"``): the JSON schema's fields, in its
+#: order, as little-endian float64.
+ANGLES_ROS1_MSG: Final = (f"# {ANGLES_SCHEMA['description']}\n" + "".join(
+    f"float64 {k}  # {v['description']}\n" for k, v in ANGLES_SCHEMA["properties"].items()))
+_ANGLES_ROS1: Final = struct.Struct("<4d").pack
+
 _DEG: Final = 180.0 / math.pi
 _F = "%.12g"
 
@@ -86,17 +93,26 @@ class PlantView:
     :meth:`show` is called with a plant state (the caller keeps the rate: :meth:`show` returns
     the log time of the next state to show).
 
-    ``origin_ns`` is the log time of the plant's t = 0, where the scene is published.
+    ``origin_ns`` is the log time of the plant's t = 0, where the scene is published;
+    ``angles_encoding`` that of ``/plant/angles`` (the transforms and the scene are JSON, with
+    Foxglove's schemas).
     """
 
     def __init__(self, writer: McapFileWriter, params: PlantParams, *, origin_ns: int = 0,
-                 period_ns: int = VIEW_PERIOD_NS) -> None:
+                 period_ns: int = VIEW_PERIOD_NS, angles_encoding: Encoding = "json") -> None:
         self._writer = writer
         self.period_ns = period_ns
         self.origin_ns = origin_ns
         self._tf = _channel(writer, TOPIC_TF, "foxglove.FrameTransforms",
                             SCHEMAS["foxglove.FrameTransforms"])
-        self._angles = _channel(writer, TOPIC_ANGLES, "dip_rig/PlantAngles", ANGLES_SCHEMA)
+        if angles_encoding == "ros1":
+            sid = writer.register_schema("dip_rig/PlantAngles", "ros1msg",
+                                         ANGLES_ROS1_MSG.encode())
+            self._angles = writer.register_channel(TOPIC_ANGLES, "ros1", sid, {KIND_KEY: KIND})
+            self._angles_ros1 = True
+        else:
+            self._angles = _channel(writer, TOPIC_ANGLES, "dip_rig/PlantAngles", ANGLES_SCHEMA)
+            self._angles_ros1 = False
         scene = _channel(writer, TOPIC_SCENE, "foxglove.SceneUpdate",
                          SCHEMAS["foxglove.SceneUpdate"])
         l1, l2 = repr(float(params.L1)), repr(float(params.L2))
@@ -122,7 +138,9 @@ class PlantView:
                 "q1y": math.sin(h1), "q1w": math.cos(h1),
                 "q2y": math.sin(h2), "q2w": math.cos(h2)}).encode()
             self._writer.add_message(self._tf, t_ns, t_ns, body)
-            body = (self._angles_fmt % (x, th1 * _DEG, th2 * _DEG, (th2 - th1) * _DEG)).encode()
+            angles = (x, th1 * _DEG, th2 * _DEG, (th2 - th1) * _DEG)
+            body = (_ANGLES_ROS1(*angles) if self._angles_ros1
+                    else (self._angles_fmt % angles).encode())
             self._writer.add_message(self._angles, t_ns, t_ns, body)
         return t_ns + self.period_ns
 

@@ -650,6 +650,11 @@ class RunLogWriter(McapFileWriter):
         self._exit = f"error: {reason}"
 
     @property
+    def signal_encoding(self) -> Encoding:
+        """How the signal topics store their numbers (the constructor's ``signal_encoding``)."""
+        return "ros1" if self._signals_ros1 else "json"
+
+    @property
     def failed(self) -> bool:
         """Whether :meth:`fail` was called (or the ``with`` block raised)."""
         return self._exit != "ok"

@@ -18,6 +18,7 @@ import pytest
 from foxglove_reference import sdk_schemas
 from jsonschema import Draft202012Validator
 from mcap.reader import make_reader
+from mcap_ros1.decoder import DecoderFactory
 from rig_run import CONTROLLER
 
 from cosim.plant.fmu_plant import Plant
@@ -46,10 +47,21 @@ def faulty_log(tmp_path_factory: pytest.TempPathFactory, fmu_paths: dict[int, Pa
 
 
 def messages(path: Path, topic: str) -> list[tuple[str, bytes, int, Any]]:
-    """(schema name, schema data, log time, decoded JSON) of each message on ``topic``."""
+    """(schema name, schema data, log time, message as a dict) of each message on ``topic``:
+    JSON parsed, ROS 1 decoded by mcap_ros1 (Foxglove's decoder) from the logged definition."""
     with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+        assert summary is not None
+        ros1 = any(c.topic == topic and c.message_encoding == "ros1"
+                   for c in summary.channels.values())
+        f.seek(0)
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        if ros1:
+            return [(s.name, s.data, m.log_time, {k: getattr(d, k) for k in d.__slots__})
+                    for s, _, m, d in reader.iter_decoded_messages(topics=[topic],
+                                                                   log_time_order=True)]
         return [(s.name, s.data, m.log_time, json.loads(m.data))
-                for s, _, m in make_reader(f).iter_messages(topics=[topic], log_time_order=True)]
+                for s, _, m in reader.iter_messages(topics=[topic], log_time_order=True)]
 
 
 def strict(schema: Any) -> Any:
@@ -100,8 +112,12 @@ def test_every_foxglove_message_validates_against_its_schema(
         schema = SCHEMAS[name] if name in SCHEMAS else fx.ANGLES_SCHEMA
         validator = Draft202012Validator(strict(schema))
         for schema_name, schema_data, _, msg in msgs:
-            assert schema_name == name and json.loads(schema_data) == schema
-            validator.validate(msg)
+            assert schema_name == name
+            if topic == fx.TOPIC_ANGLES:  # ROS 1 in the rig's runs, decoded by mcap_ros1 from
+                assert schema_data == fx.ANGLES_ROS1_MSG.encode()  # the logged definition
+            else:
+                assert json.loads(schema_data) == schema
+            validator.validate(msg)  # the same fields as the JSON schema's, all numbers
 
 
 # -- geometry -----------------------------------------------------------------------------------
@@ -184,14 +200,17 @@ def test_the_angles_topic_is_the_state_in_degrees(rig_run_log: tuple[EpisodeResu
     path = rig_run_log[1]
     states = {t: m for t, m in read_topic(path, "/plant/state")}
     angles = messages(path, fx.TOPIC_ANGLES)
-    assert angles[0][3] == {"x_m": 0, "theta1_deg": 3, "theta2_deg": 3, "joint_deg": 0}
+    assert angles[0][3] == {"x_m": 0, "theta1_deg": pytest.approx(3, rel=1e-15),
+                            "theta2_deg": pytest.approx(3, rel=1e-15), "joint_deg": 0}
     for *_, t, a in angles[1:]:
         s = states[t]
-        assert a["x_m"] == pytest.approx(s["x"], rel=1e-11, abs=1e-15)
-        assert a["theta1_deg"] == pytest.approx(math.degrees(s["theta1"]), rel=1e-11)
-        assert a["theta2_deg"] == pytest.approx(math.degrees(s["theta2"]), rel=1e-11)
+        # exact doubles on both topics (ROS 1): the same numbers, to the last ulp of the
+        # conversion to degrees
+        assert a["x_m"] == s["x"]
+        assert a["theta1_deg"] == pytest.approx(math.degrees(s["theta1"]), rel=2e-16)
+        assert a["theta2_deg"] == pytest.approx(math.degrees(s["theta2"]), rel=2e-16)
         assert a["joint_deg"] == pytest.approx(math.degrees(s["theta2"] - s["theta1"]),
-                                               rel=1e-9, abs=1e-12)
+                                               rel=2e-16)
 
 
 def test_a_positive_angle_tips_the_links_towards_plus_x(plant: Plant) -> None:
