@@ -82,8 +82,9 @@ def _stamp(t_ns: int) -> dict[str, int]:
 
 
 def _transform(parent: str, child: str, x: str, z: str, qy: str, qw: str) -> str:
-    """One FrameTransform's JSON; ``%(...)`` fields are filled per message."""
-    return (f'{{"timestamp":{{"sec":%(sec)d,"nsec":%(nsec)d}},"parent_frame_id":"{parent}",'
+    """One FrameTransform's JSON; its ``%`` fields (sec, nsec, then those among x, z, qy, qw
+    that are ``%.12g``) are filled per message, by position."""
+    return (f'{{"timestamp":{{"sec":%d,"nsec":%d}},"parent_frame_id":"{parent}",'
             f'"child_frame_id":"{child}","translation":{{"x":{x},"y":0,"z":{z}}},'
             f'"rotation":{{"x":0,"y":{qy},"z":0,"w":{qw}}}}}')
 
@@ -117,9 +118,9 @@ class PlantView:
                          SCHEMAS["foxglove.SceneUpdate"])
         l1, l2 = repr(float(params.L1)), repr(float(params.L2))
         self._tf_fmt = '{"transforms":[' + ",".join((
-            _transform("world", "cart", "%(x).12g", "0", "0", "1"),
-            _transform("cart", "link1", "0", "0", "%(q1y).12g", "%(q1w).12g"),
-            _transform("link1", "link2", "0", l1, "%(q2y).12g", "%(q2w).12g"),
+            _transform("world", "cart", _F, "0", "0", "1"),
+            _transform("cart", "link1", "0", "0", _F, _F),
+            _transform("link1", "link2", "0", l1, _F, _F),
             _transform("link2", "link2_tip", "0", l2, "0", "1"),
         )) + "]}"
         self._angles_fmt = f'{{"x_m":{_F},"theta1_deg":{_F},"theta2_deg":{_F},"joint_deg":{_F}}}'
@@ -133,10 +134,12 @@ class PlantView:
         total = x + th1 + th2
         if total - total == 0.0:
             h1, h2 = 0.5 * th1, 0.5 * (th2 - th1)
-            body = (self._tf_fmt % {
-                "sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000, "x": x,
-                "q1y": math.sin(h1), "q1w": math.cos(h1),
-                "q2y": math.sin(h2), "q2w": math.cos(h2)}).encode()
+            sec, nsec = t_ns // 1_000_000_000, t_ns % 1_000_000_000
+            # by position, in the template's order (a dict and %(name)s took 3x as long):
+            # world->cart: stamp, x; cart->link1: stamp, qy, qw; link1->link2: stamp, qy, qw;
+            # link2->link2_tip: stamp
+            body = (self._tf_fmt % (sec, nsec, x, sec, nsec, math.sin(h1), math.cos(h1),
+                                    sec, nsec, math.sin(h2), math.cos(h2), sec, nsec)).encode()
             self._writer.add_message(self._tf, t_ns, t_ns, body)
             angles = (x, th1 * _DEG, th2 * _DEG, (th2 - th1) * _DEG)
             body = (_ANGLES_ROS1(*angles) if self._angles_ros1
