@@ -253,6 +253,50 @@ def test_ros1_signals_and_states_are_the_doubles_logged_as_foxgloves_decoder_rea
     assert (schema.encoding, channel.message_encoding) == ("jsonschema", "json")
 
 
+def indexed_messages(path: Path) -> list[tuple[int, int]]:
+    """(channel id, log time) of every message, read where each chunk's message index records
+    point (mcap's StreamReader for the records, zstandard for the chunks), each entry checked
+    against the message record found there."""
+    import zstandard
+    found = []
+    chunk = b""
+    with open(path, "rb") as f:
+        for rec in StreamReader(f, emit_chunks=True, validate_crcs=True).records:
+            name = type(rec).__name__
+            if name == "Chunk":
+                chunk = (zstandard.ZstdDecompressor().decompress(rec.data)
+                         if rec.compression == "zstd" else rec.data)
+            elif name == "MessageIndex":
+                for log_time, offset in rec.records:
+                    op, _, channel_id, _, at = struct.unpack_from("<BQHIQ", chunk, offset)
+                    assert (op, channel_id, at) == (0x05, rec.channel_id, log_time)
+                    found.append((channel_id, log_time))
+    return found
+
+
+@pytest.mark.parametrize("cut", ["after its log time", "after its offset"])
+def test_a_message_cut_short_between_its_appends_is_not_logged(tmp_path: Path,
+                                                                cut: str) -> None:
+    """A KeyboardInterrupt can land between a hot path's index appends and its record's (in
+    plain Python): that state is made here by hand, mid-chunk. The log then holds every other
+    message, each where its index entry says, and nothing of the cut one."""
+    frames = synthetic_frames(300)
+    path = tmp_path / "cut.mcap"
+    with RunLogWriter(path, chunk_size=CHUNK) as log:
+        for tf in frames[:150]:
+            log.timed_frame(tf)
+        idx = log._idx[log._ch_frames]
+        idx.append(123)  # the cut message's log time, ...
+        if cut == "after its offset":
+            idx.append(len(log._buf))  # ... and its offset; its record never came
+        for tf in frames[150:]:
+            log.timed_frame(tf)
+    assert list(mcap_read.read_frames(path)) == frames
+    frames_id = next(c.channel_id for c in mcap_read.channels(path).values()
+                     if c.topic == TOPIC_FRAMES)
+    assert sorted(indexed_messages(path)) == sorted((frames_id, tf.rx_ns) for tf in frames)
+
+
 @pytest.mark.parametrize("compression", ["lz4", "none"])
 def test_other_compressions(tmp_path: Path, compression: Any) -> None:
     path = tmp_path / f"{compression}.mcap"
