@@ -170,7 +170,7 @@ def run_episode(cfg: EpisodeConfig, *, plant: Plant | None = None, log_path: Pat
     if controller.rig != cfg.rig:
         raise ConfigError("the controller node was built for another rig configuration")
     with plant_for(plant, cfg.sim.plant_step_ns) as plant:
-        # ros1 plant states and signals: exact doubles, 4-10x cheaper than JSON, and Foxglove
+        # ros1 plant states and signals: exact doubles, 2.5-4x cheaper than JSON, and Foxglove
         # decodes them; the frames stay JSON (can_msgs/Frame, as DESIGN.md has them)
         log = (RunLogWriter(log_path, chunk_size=chunk_size, state_encoding="ros1",
                             signal_encoding="ros1") if log_path else None)

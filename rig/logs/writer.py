@@ -8,8 +8,8 @@ Layout of a dip-rig log (MCAP profile ``"dip-rig"``; every time is integer ns of
 - ``/plant/state``: the FMU's true state (m, rad, m/s, rad/s), applied force (N) and
   ``at_limit``; JSON, or packed ROS 1 (``state_encoding="ros1"``: exact and 4x cheaper).
 - any signal topic: one channel per topic, its schema made from the first message's keys;
-  JSON, or packed ROS 1 float64 fields (``signal_encoding="ros1"``: exact, NaN kept, 1/10 of
-  the cost).
+  JSON, or packed ROS 1 float64 fields (``signal_encoding="ros1"``: exact, NaN kept, 0.4x the
+  cost, the chunk's share included).
 - metadata records: the run's configuration and provenance, and ``summary`` written by
   :meth:`RunLogWriter.close`.
 
@@ -267,8 +267,9 @@ class McapFileWriter:
         self._crc = 0
         self._in_data = True
         self._finished = False
-        # the open chunk's message records, each appended whole in one step, and their count
-        # (counted after the append: _close_chunk tells what an exception cut short by it)
+        # the open chunk's message records, each appended whole in one step, and how many;
+        # counted after each append, so _close_chunk can tell an index an exception (a
+        # KeyboardInterrupt) left with entries of a message that never came
         self._buf = bytearray()
         self._buf_count = 0
         self._idx: dict[int, list[int]] = {}  # per channel: log_time, offset, log_time, ...
