@@ -298,11 +298,11 @@ def signal_keys(info: ChannelInfo) -> tuple[str, ...]:
     its schema: a JSON schema's properties, or a ROS 1 definition's float64 fields."""
     try:
         if info.schema_encoding == "ros1msg":
-            fields = [line.split("#", 1)[0].split() for line in info.schema.decode().splitlines()]
-            keys = tuple(f[1] for f in fields if f)
-            if not keys or any(len(f) != 2 or f[0] != "float64" for f in fields if f):
+            lines = [line.split("#", 1)[0].split() for line in info.schema.decode().splitlines()]
+            fields = [f for f in lines if f]
+            if not fields or any(len(f) != 2 or f[0] != "float64" for f in fields):
                 raise ValueError("a signal topic's ROS 1 fields are float64 alone")
-            return keys
+            return tuple(f[1] for f in fields)
         return tuple(str(k) for k in json.loads(info.schema)["properties"])
     except (ValueError, KeyError, TypeError) as exc:
         raise LogFormatError(f"topic {info.topic!r} has no usable schema "

@@ -297,6 +297,26 @@ def test_a_message_cut_short_between_its_appends_is_not_logged(tmp_path: Path,
     assert sorted(indexed_messages(path)) == sorted((frames_id, tf.rx_ns) for tf in frames)
 
 
+def test_signal_keys_come_from_either_schema_and_a_bad_one_is_named() -> None:
+    from rig.logs.writer import signal_ros1_msg, signal_schema
+
+    def info(encoding: str, schema: bytes) -> mcap_read.ChannelInfo:
+        return mcap_read.ChannelInfo(3, "/ctrl/x", "ros1" if encoding == "ros1msg" else "json",
+                                     "dip_rig/SignalsCtrlX", encoding, schema,
+                                     {"dip_rig.kind": "signals"})
+
+    keys = ("b", "a_2", "Z")
+    assert mcap_read.signal_keys(info("ros1msg", signal_ros1_msg("/ctrl/x", keys).encode())) \
+        == keys
+    assert mcap_read.signal_keys(info("jsonschema", json.dumps(
+        signal_schema("/ctrl/x", keys)).encode())) == keys
+    for encoding, bad in (("ros1msg", b"float64 a\nint32 b\n"), ("ros1msg", b"# none\n"),
+                          ("ros1msg", b"float64\n"), ("jsonschema", b"{not json"),
+                          ("jsonschema", b'{"type": "object"}')):
+        with pytest.raises(LogFormatError, match=r"/ctrl/x.* no usable schema"):
+            mcap_read.signal_keys(info(encoding, bad))
+
+
 @pytest.mark.parametrize("compression", ["lz4", "none"])
 def test_other_compressions(tmp_path: Path, compression: Any) -> None:
     path = tmp_path / f"{compression}.mcap"
