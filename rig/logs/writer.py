@@ -267,11 +267,8 @@ class McapFileWriter:
         self._crc = 0
         self._in_data = True
         self._finished = False
-        # the open chunk's message records, each appended whole in one step, and how many;
-        # counted after each append, so _close_chunk can tell an index an exception (a
-        # KeyboardInterrupt) left with entries of a message that never came
-        self._buf = bytearray()
-        self._buf_count = 0
+        self._buf: list[bytes] = []
+        self._buf_len = 0
         self._idx: dict[int, list[int]] = {}  # per channel: log_time, offset, log_time, ...
         self._counts: dict[int, int] = {}
         self._seq: dict[int, int] = {}
@@ -333,24 +330,21 @@ class McapFileWriter:
         if sequence is None:
             sequence = self._seq[channel_id] = (self._seq[channel_id] + 1) & _SEQ_MASK
         try:
-            head = _MSG_HEAD(OP_MESSAGE, 22 + len(data), channel_id, sequence, log_time,
-                             publish_time)
+            rec = _MSG_HEAD(OP_MESSAGE, 22 + len(data), channel_id, sequence, log_time,
+                            publish_time) + data
         except struct.error as exc:
             raise LogFormatError(
                 f"message times must be integer ns in [0, 2**64): {log_time!r}, {publish_time!r}"
             ) from exc
-        self._buffer(idx, log_time, head, data)
+        self._buffer(idx, log_time, rec)
 
-    def _buffer(self, idx: Any, log_time: int, head: bytes, body: bytes) -> None:
-        """Append a message record (its packed head and its data) to the open chunk, index
-        it, close a full chunk. Appended to one bytearray: a record of its own in a list,
-        joined at the chunk's close, cost 100 ns more a message."""
-        buf = self._buf
+    def _buffer(self, idx: Any, log_time: int, rec: bytes) -> None:
+        """Queue a packed message record in the open chunk, index it, close a full chunk."""
         idx.append(log_time)
-        idx.append(len(buf))
-        buf += head + body
-        self._buf_count += 1
-        if len(buf) >= self._chunk_size:
+        idx.append(self._buf_len)
+        self._buf.append(rec)
+        self._buf_len += len(rec)
+        if self._buf_len >= self._chunk_size:
             self._close_chunk()
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
@@ -376,7 +370,7 @@ class McapFileWriter:
     @property
     def message_count(self) -> int:
         """Messages added so far, the open chunk included."""
-        return sum(self._counts.values()) + self._buf_count
+        return sum(self._counts.values()) + len(self._buf)
 
     def finish(self) -> None:
         """Write the open chunk, the summary and the footer, and close a file we opened.
@@ -421,21 +415,21 @@ class McapFileWriter:
         buf = self._buf
         if not buf:
             return
+        count = len(buf)
+        data = b"".join(buf)
+        buf.clear()
         idx = self._idx
-        if sum(len(v) for v in idx.values()) != 2 * self._buf_count:
-            # An exception (KeyboardInterrupt) hit a hot path between its appends: the records
-            # are whole (each is one append), their index is made anew from them.
-            self._rebuild_index(buf)
+        if sum(len(v) for v in idx.values()) != 2 * count or len(data) != self._buf_len:
+            # An exception (KeyboardInterrupt) hit a hot path between its appends.
+            self._rebuild_index(data)
+        self._buf_len = 0
         t_min = min(min(v[0::2]) for v in idx.values() if v)
         t_max = max(max(v[0::2]) for v in idx.values() if v)
-        size = len(buf)
-        comp = self._compress(buf)  # a bytes object of its own ("none" copies)
-        crc = crc32(buf) if self._chunk_crc else 0
-        buf.clear()
-        self._buf_count = 0
+        comp = self._compress(data)
+        crc = crc32(data) if self._chunk_crc else 0
         chunk = _record(
             OP_CHUNK,
-            struct.pack("<QQQI", t_min, t_max, size, crc) + _str(self._compression_name)
+            struct.pack("<QQQI", t_min, t_max, len(data), crc) + _str(self._compression_name)
             + _U64(len(comp)) + comp,
         )
         chunk_start = self._pos
@@ -461,12 +455,12 @@ class McapFileWriter:
             OP_CHUNK_INDEX,
             struct.pack("<QQQQ", t_min, t_max, chunk_start, len(chunk)) + _U32(len(offset_map))
             + offset_map + _U64(at - chunk_start - len(chunk)) + _str(self._compression_name)
-            + struct.pack("<QQ", len(comp), size),
+            + struct.pack("<QQ", len(comp), len(data)),
         ))
         self._t_first = t_min if self._t_first < 0 else min(self._t_first, t_min)
         self._t_last = max(self._t_last, t_max)
 
-    def _rebuild_index(self, data: bytearray) -> None:
+    def _rebuild_index(self, data: bytes) -> None:
         for entries in self._idx.values():
             entries.clear()
         pos = 0
@@ -476,6 +470,7 @@ class McapFileWriter:
             entries.append(struct.unpack_from("<Q", data, pos + 15)[0])
             entries.append(pos)
             pos += 9 + length
+        self._buf_len = len(data)
 
     def _summary_and_footer(self) -> bytes:
         counts = b"".join(struct.pack("<HQ", c, n) for c, n in self._counts.items())
@@ -522,7 +517,7 @@ def _compressor(compression: str, zstd_level: int) -> Any:
 
         return lambda data: lz4.frame.compress(data, content_checksum=True, store_size=True)
     if compression == "none":
-        return bytes
+        return lambda data: data
     raise ConfigError(f"compression must be 'zstd', 'lz4' or 'none', not {compression!r}")
 
 
@@ -682,19 +677,18 @@ class RunLogWriter(McapFileWriter):
                 f'{pairs[c]},{pairs[d]}],"tx_ns":{tx_ns},"rx_ns":{rx_ns}}}'
             ).encode()
             seq = (self._seq_frames + 1) & _SEQ_MASK
-            head = _MSG_HEAD(OP_MESSAGE, 22 + len(body), self._ch_frames, seq, rx_ns, tx_ns)
+            rec = _MSG_HEAD(OP_MESSAGE, 22 + len(body), self._ch_frames, seq, rx_ns, tx_ns) + body
         except (TypeError, ValueError, IndexError, struct.error) as exc:
             raise LogFormatError(
                 f"cannot log frame {frame!r} tx_ns={tx_ns!r} rx_ns={rx_ns!r} sender={sender!r}: "
                 "needs 0-8 data bytes and integer ns >= 0") from exc
         self._seq_frames = seq
         idx = self._idx_frames  # _buffer, inlined (a call less per frame)
-        buf = self._buf
         idx.append(rx_ns)
-        idx.append(len(buf))
-        buf += head + body
-        self._buf_count += 1
-        if len(buf) >= self._chunk_size:
+        idx.append(self._buf_len)
+        self._buf.append(rec)
+        self._buf_len += len(rec)
+        if self._buf_len >= self._chunk_size:
             self._close_chunk()
 
     def timed_frame(self, timed: TimedFrame) -> None:
@@ -710,32 +704,32 @@ class RunLogWriter(McapFileWriter):
         ``force_n`` the applied force (N); ``at_limit`` whether the cart is against an end stop.
         """
         try:
+            x, th1, th2, dx, dth1, dth2 = state6
             seq = (self._seq_state + 1) & _SEQ_MASK
             if self._state_ros1:  # head and body in one pack: a fixed-size record
-                head = _STATE_ROS1_RECORD(OP_MESSAGE, 22 + STATE_ROS1.size, self._ch_state, seq,
-                                          t_ns, t_ns, *state6, force_n, at_limit)
-                body = b""
+                rec = _STATE_ROS1_RECORD(OP_MESSAGE, 22 + STATE_ROS1.size, self._ch_state, seq,
+                                         t_ns, t_ns, x, th1, th2, dx, dth1, dth2, force_n,
+                                         at_limit)
             else:
-                x, th1, th2, dx, dth1, dth2 = state6
                 total = x + th1 + th2 + dx + dth1 + dth2 + force_n
                 if total - total == 0.0:  # all finite, in one test instead of seven
                     body = ((self._state_true if at_limit else self._state_false)
                             % (x, th1, th2, dx, dth1, dth2, force_n)).encode()
                 else:
                     body = self._nonfinite_state(state6, force_n, at_limit)
-                head = _MSG_HEAD(OP_MESSAGE, 22 + len(body), self._ch_state, seq, t_ns, t_ns)
+                rec = _MSG_HEAD(OP_MESSAGE, 22 + len(body), self._ch_state, seq, t_ns,
+                                t_ns) + body
         except (TypeError, ValueError, struct.error) as exc:
             raise LogFormatError(
                 f"cannot log plant state t_ns={t_ns!r} state={state6!r} force_n={force_n!r}: "
                 "needs 6 numbers, a number and integer ns >= 0") from exc
         self._seq_state = seq
         idx = self._idx_state  # _buffer, inlined (a call less per state)
-        buf = self._buf
         idx.append(t_ns)
-        idx.append(len(buf))
-        buf += head + body if body else head
-        self._buf_count += 1
-        if len(buf) >= self._chunk_size:
+        idx.append(self._buf_len)
+        self._buf.append(rec)
+        self._buf_len += len(rec)
+        if self._buf_len >= self._chunk_size:
             self._close_chunk()
 
     def signals(self, topic: str, t_ns: int, values: Mapping[str, float]) -> None:
@@ -761,13 +755,13 @@ class RunLogWriter(McapFileWriter):
                                        for k, v in zip(ch.keys, vals, strict=True)
                                        if math.isfinite(v)) + "}").encode()
             seq = (ch.seq + 1) & _SEQ_MASK
-            head = _MSG_HEAD(OP_MESSAGE, 22 + len(body), ch.channel_id, seq, t_ns, t_ns)
+            rec = _MSG_HEAD(OP_MESSAGE, 22 + len(body), ch.channel_id, seq, t_ns, t_ns) + body
         except (KeyError, TypeError, ValueError, struct.error) as exc:
             raise LogFormatError(
                 f"cannot log signals on {topic!r} at t_ns={t_ns!r}: the topic's keys are "
                 f"{list(ch.keys)}, values must be numbers, t_ns integer ns >= 0") from exc
         ch.seq = seq
-        self._buffer(ch.entries, t_ns, head, body)
+        self._buffer(ch.entries, t_ns, rec)
 
     # -- the general path ---------------------------------------------------------------------
 

@@ -288,7 +288,7 @@ def test_a_message_cut_short_between_its_appends_is_not_logged(tmp_path: Path,
         idx = log._idx[log._ch_frames]
         idx.append(123)  # the cut message's log time, ...
         if cut == "after its offset":
-            idx.append(len(log._buf))  # ... and its offset; its record never came
+            idx.append(log._buf_len)  # ... and its offset; its record never came
         for tf in frames[150:]:
             log.timed_frame(tf)
     assert list(mcap_read.read_frames(path)) == frames
