@@ -72,7 +72,11 @@ _F = "%.12g"
 
 
 def _channel(writer: McapFileWriter, topic: str, schema_name: str,
-             schema: Mapping[str, Any]) -> int:
+             schema: Mapping[str, Any] | str) -> int:
+    """A view channel: JSON with a JSON schema, or ROS 1 when ``schema`` is a definition."""
+    if isinstance(schema, str):
+        sid = writer.register_schema(schema_name, "ros1msg", schema.encode())
+        return writer.register_channel(topic, "ros1", sid, {KIND_KEY: KIND})
     sid = writer.register_schema(schema_name, "jsonschema", json.dumps(schema).encode())
     return writer.register_channel(topic, "json", sid, {KIND_KEY: KIND})
 
@@ -106,14 +110,9 @@ class PlantView:
         self.origin_ns = origin_ns
         self._tf = _channel(writer, TOPIC_TF, "foxglove.FrameTransforms",
                             SCHEMAS["foxglove.FrameTransforms"])
-        if angles_encoding == "ros1":
-            sid = writer.register_schema("dip_rig/PlantAngles", "ros1msg",
-                                         ANGLES_ROS1_MSG.encode())
-            self._angles = writer.register_channel(TOPIC_ANGLES, "ros1", sid, {KIND_KEY: KIND})
-            self._angles_ros1 = True
-        else:
-            self._angles = _channel(writer, TOPIC_ANGLES, "dip_rig/PlantAngles", ANGLES_SCHEMA)
-            self._angles_ros1 = False
+        self._angles_ros1 = angles_encoding == "ros1"
+        self._angles = _channel(writer, TOPIC_ANGLES, "dip_rig/PlantAngles",
+                                ANGLES_ROS1_MSG if self._angles_ros1 else ANGLES_SCHEMA)
         scene = _channel(writer, TOPIC_SCENE, "foxglove.SceneUpdate",
                          SCHEMAS["foxglove.SceneUpdate"])
         l1, l2 = repr(float(params.L1)), repr(float(params.L2))

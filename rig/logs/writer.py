@@ -178,7 +178,6 @@ def signal_schema(topic: str, keys: Sequence[str]) -> dict[str, Any]:
     }
 
 
-@cache
 def signal_ros1_type(topic: str) -> str:
     """The ROS 1 type name of a signal topic's messages: ``dip_rig/Signals`` and the topic's
     words (``/controller/command``: ``dip_rig/SignalsControllerCommand``); a ROS 1 type is
