@@ -17,7 +17,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-import control
 import numpy as np
 from numpy.typing import NDArray
 
@@ -133,6 +132,8 @@ def lqr_gains(model: LinearModel, q: tuple[float, ...] = DEFAULT_Q,
     """Continuous-time LQR with diagonal state weights q and input weight r."""
     if len(q) != 6 or min(q) < 0 or r <= 0:
         raise ConfigError("LQR needs six non-negative state weights and a positive input weight")
+    import control  # here, not at the top: it imports matplotlib and scipy.signal (2 s)
+
     K, _, poles = control.lqr(model.A, model.B, np.diag(q), np.array([[r]]))
     return Gains(K=np.atleast_2d(K), method="lqr", poles=np.asarray(poles),
                  description=f"LQR Q=diag{tuple(q)} R={r:g}")

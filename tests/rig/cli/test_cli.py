@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -148,3 +149,23 @@ def test_a_run_of_one_control_period_is_not_held_upright_from_a_tilt(
         capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["simulate", "--duration", "0.005", "--no-log"]) == 0
     assert "held upright" not in capsys.readouterr().out
+
+
+def test_a_tuning_or_simulation_does_not_import_python_control() -> None:
+    """python-control imports matplotlib and scipy.signal (2 s here, longer than a whole pruned
+    tuning's episodes on a fast hour): only the commands that use it (LQR, the paper's study)
+    may pay for it. A tiny tuning and a short pole-placement run in a fresh interpreter; what
+    they imported."""
+    code = ("import sys\n"
+            "from rig.cli.main import main\n"
+            "main(['tune', '--population', '2', '--generations', '1', '--duration', '0.05',"
+            " '--executor', 'inline', '--out', sys.argv[1], '--force'])\n"
+            "main(['simulate', '--duration', '0.05', '--zeta', '0.7', '--wn', '1.5', '--out',"
+            " sys.argv[2], '--force'])\n"
+            "print(sorted(m for m in ('control', 'matplotlib', 'scipy.signal')"
+            " if m in sys.modules))\n")
+    with tempfile.TemporaryDirectory() as tmp:
+        done = subprocess.run([sys.executable, "-c", code, f"{tmp}/t.json", f"{tmp}/s.mcap"],
+                              capture_output=True, text=True, check=False)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines()[-1] == "[]"

@@ -11,6 +11,7 @@ import signal
 import struct
 import subprocess
 import sys
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -615,3 +616,60 @@ def test_recover_keeps_every_chunk_but_the_one_with_a_flipped_bit(
     meta = mcap_read.read_metadata(fixed)
     assert meta["summary"]["label"] == "synthetic"  # written after the last chunk: kept
     assert meta["recovery"]["chunks_lost"] == "1"
+
+
+def _rewrite_first_chunk(src: Path, dst: Path, damage: Any) -> None:
+    """``src`` (written uncompressed) with its first chunk's records passed through ``damage``
+    and the chunk's length and CRC made to match again: damage only the record layout shows."""
+    data = bytearray(src.read_bytes())
+    at = 8  # after the magic, record by record to the first chunk
+    while True:
+        op, length = struct.unpack_from("<BQ", data, at)
+        if op == 0x06:
+            break
+        at += 9 + length
+    body = at + 9
+    comp_len = struct.unpack_from("<I", data, body + 28)[0]
+    records_at = body + 32 + comp_len + 8
+    records = damage(bytes(data[records_at:at + 9 + length]))
+    head = bytearray(data[body:body + 32 + comp_len])
+    struct.pack_into("<QI", head, 16, len(records), zlib.crc32(records))
+    chunk = bytes(head) + struct.pack("<Q", len(records)) + records
+    dst.write_bytes(bytes(data[:at]) + struct.pack("<BQ", 6, len(chunk)) + chunk
+                    + bytes(data[at + 9 + length:]))
+
+
+def _message_at(records: bytes, k: int) -> int:
+    """Offset of the k-th message record in a chunk's records."""
+    pos = seen = 0
+    while True:
+        op, length = struct.unpack_from("<BQ", records, pos)
+        if op == 0x05:
+            if seen == k:
+                return pos
+            seen += 1
+        pos += 9 + length
+
+
+def _set_length(records: bytes, at: int, length: int) -> bytes:
+    return records[:at + 1] + struct.pack("<Q", length) + records[at + 9:]
+
+
+@pytest.mark.parametrize("damage, cause", [
+    (lambda r: _set_length(r, _message_at(r, 3), len(r)), "runs past its chunk's end"),
+    (lambda r: _set_length(r, _message_at(r, 3), 10), "message record of 10 bytes"),
+    (lambda r: r[:_message_at(r, 3) + 9] + struct.pack("<H", 999)
+     + r[_message_at(r, 3) + 11:], "channel 999, never defined"),
+])
+def test_a_chunk_whose_records_do_not_fit_it_is_corrupt(tmp_path: Path, damage: Any,
+                                                        cause: str) -> None:
+    path = tmp_path / "plain.mcap"
+    frames = synthetic_frames(300)
+    write_run(path, frames, synthetic_states(100), compression="none")
+    _rewrite_first_chunk(path, tmp_path / "same.mcap", lambda r: r)
+    assert list(mcap_read.read_frames(tmp_path / "same.mcap")) == frames  # the helper is exact
+    bad = tmp_path / "bad.mcap"
+    _rewrite_first_chunk(path, bad, damage)
+    with pytest.raises(LogFormatError, match="corrupt") as err:
+        _read_all(bad)
+    assert cause in str(err.value)
