@@ -1,6 +1,8 @@
 """A full 20 x 20 bat tuning with rig episodes: the plain serial run against the default
 (exact pruning, a process per CPU), side by side, with a local Dask cluster and the paper's
-linear Pade model next to them, and the paper's reported times.
+linear Pade model next to them, and the paper's reported times; and the whole ``dip-rig tune``
+command as a user runs it (a fresh interpreter: its start, imports, process pool, the tuning
+and the best candidate's logged episode).
 
     .venv/bin/python benchmarks/bench_tuning.py [--delay 0.02] [--seed 3] [--no-dask] [--logged]
 
@@ -23,6 +25,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 from collections.abc import Callable
 from concurrent.futures import Executor
 from pathlib import Path
@@ -101,6 +104,7 @@ def main() -> None:
         wall, zeta, wn, fitness, history = json.loads(out.splitlines()[-1])
         pure_same = (zeta, wn, fitness, tuple(history)) == (base.zeta, base.wn, base.fitness,
                                                              base.history)
+    command_wall, command_same = _whole_command(args.delay, args.seed, base)
     if args.logged:
         with tempfile.TemporaryDirectory() as tmp:
             results.append(("serial unpruned, every episode logged to MCAP",
@@ -120,6 +124,10 @@ def main() -> None:
         rows.append(("default, plain Python (no compiled build)", wall,
                      f"{base.wall_time_s / wall:5.2f}x faster; same best and history: "
                      f"{'yes' if pure_same else 'NO'}"))
+    rows.append(("`dip-rig tune`, the whole command", command_wall,
+                 f"{base.wall_time_s / command_wall:5.2f}x faster (start, imports, pool, the "
+                 f"tuning, the best's log); same best and history: "
+                 f"{'yes' if command_same else 'NO'}"))
     rows.append(("paper's linear model + corrected Pade", pade.computation_s,
                  f"best {pade.fitness:.5g} at ({pade.zeta:.4f}, {pade.wn:.4f})"))
     table(rows, baseline=base.wall_time_s, unit="wall (s)")
@@ -128,8 +136,24 @@ def main() -> None:
     print(f"compiled hot path: {compiled.active() or 'none (plain Python)'}")
     default = results[1][1]
     speed = base.wall_time_s / default.wall_time_s
-    print(f"default tuning: {default.wall_time_s:.1f} s, {speed:.2f}x the baseline's speed "
-          f"(paper {lo:.1f}-{hi:.1f} s; goal 4 s here)")
+    print(f"default tuning: {default.wall_time_s:.1f} s, {speed:.2f}x the baseline's speed; "
+          f"the whole `dip-rig tune` {command_wall:.1f} s (paper {lo:.1f}-{hi:.1f} s; goal 4 s "
+          "here)")
+
+
+def _whole_command(delay: float, seed: int, base: TuningResult) -> tuple[float, bool]:
+    """Wall time of ``dip-rig tune`` as a user runs it, in a fresh interpreter, and whether it
+    found the baseline's best, fitness and history."""
+    with tempfile.TemporaryDirectory() as tmp:
+        started = time.perf_counter()
+        done = subprocess.run([sys.executable, "-m", "rig.cli", "tune", "--delay", str(delay),
+                               "--seed", str(seed), "--out", f"{tmp}/tune.json", "--json"],
+                              check=True, capture_output=True, text=True)
+        wall = time.perf_counter() - started
+    got = json.loads(done.stdout)
+    same = (got["zeta"], got["wn"], got["fitness"], tuple(got["history"])) == (
+        base.zeta, base.wn, base.fitness, base.history)
+    return wall, same
 
 
 if __name__ == "__main__":

@@ -463,9 +463,12 @@ class CanOpenSlave(Node):
                                    f"bytes, got {len(data)} ({bytes(data).hex()})",
                                    expected=codec.codec.size, got=len(data)) from exc
         store, hooks = self.od.values, self.od.hooks
-        for key, value, (a, b) in zip(codec.keys, values, codec.spans, strict=True):
+        keys, spans = codec.keys, codec.spans  # as many as values: one mapping made all three
+        for i in range(len(keys)):  # by index: zip(..., strict=True) is a generic call
+            key = keys[i]
+            a, b = spans[i]
             store[key] = data[a:b]
             hook = hooks.get(key)
             if hook is not None:
-                hook(value)
+                hook(values[i])
         return True

@@ -315,7 +315,7 @@ def model_description(version: FmiVersion, sources: list[str]) -> str:
     outputs = [v for v in VARIABLES if v.causality == "output"]
     head = '<?xml version="1.0" encoding="UTF-8"?>\n'
     common = (f'modelName="{MODEL_IDENTIFIER}" description="Double inverted pendulum on a cart '
-              f'(nonlinear Lagrange model, RK4 sub-steps, end stops)" generationTool="dip-rig" '
+              f'(nonlinear Lagrange model, RK6 sub-steps, end stops)" generationTool="dip-rig" '
               f'variableNamingConvention="flat"')
     experiment = '  <DefaultExperiment startTime="0" stopTime="10" stepSize="0.001"/>\n'
     if version == 2:

@@ -244,7 +244,7 @@ class Plant:
         """Hold ``force_n`` (N) on the cart for ``dt_ns`` (default: one communication step).
 
         Then read the state. Shorter steps let a master stop exactly at an event between
-        grid points; the FMU splits any step into RK4 sub-steps no longer than its sub-step.
+        grid points; the FMU splits any step into RK6 sub-steps no longer than its sub-step.
         """
         if self._fmu is None:  # closed: the library's calls would crash the process
             raise self._closed()

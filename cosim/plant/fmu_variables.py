@@ -16,7 +16,7 @@ from rig.plant_state import STATE
 
 MODEL_IDENTIFIER = "DoubleInvertedPendulum"
 MODEL_GUID = "{6f0c3c2e-6d1b-4d3e-9a55-5b8f0d2a7e41}"
-DEFAULT_SUBSTEP_S = 2.5e-4  # RK4 sub-step; the FMU splits each doStep into parts no longer
+DEFAULT_SUBSTEP_S = 1e-3  # RK6 sub-step; the FMU splits each doStep into parts no longer
 
 Causality = Literal["input", "output", "parameter", "independent"]
 
@@ -90,7 +90,7 @@ VARIABLES: list[Variable] = [
     *[Variable(name, 10 + i, "parameter", _P_UNITS[name], _P_TEXT[name],
                start=getattr(_DEFAULTS, name), c_name=_P_C_NAMES.get(name))
       for i, name in enumerate(_P_UNITS)],
-    Variable("substep", 24, "parameter", "s", "RK4 sub-step (upper bound) inside each doStep",
+    Variable("substep", 24, "parameter", "s", "RK6 sub-step (upper bound) inside each doStep",
              start=DEFAULT_SUBSTEP_S),
     *[Variable(name, 30 + i, "parameter", v.unit, f"start value of {v.name}", start=0.0)
       for i, (name, v) in enumerate(zip(START_NAMES, STATE, strict=True))],

@@ -105,29 +105,66 @@ static void impact(const Params *p, const Constants *k, PlantState *s, int side)
     s->stop = side;
 }
 
-static void rk4_step(const Params *p, const Constants *c, PlantState *s, double F, double h) {
-    double k1[6], k2[6], k3[6], k4[6];
+/* Butcher's 7-stage, 6th-order Runge-Kutta method with rational coefficients (Butcher 1964;
+ * Hairer, Norsett & Wanner, Solving ODEs I, II.5). One 1 ms step of it is more accurate on
+ * this plant than four RK4 steps of 0.25 ms (16 evaluations against 7): docs/PHYSICS.md. */
+static void rk6_step(const Params *p, const Constants *c, PlantState *s, double F, double h) {
+    static const double A[7][6] = {
+        {0},
+        {1.0 / 3},
+        {0, 2.0 / 3},
+        {1.0 / 12, 1.0 / 3, -1.0 / 12},
+        {-1.0 / 16, 9.0 / 8, -3.0 / 16, -3.0 / 8},
+        {0, 9.0 / 8, -3.0 / 8, -3.0 / 4, 1.0 / 2},
+        {9.0 / 44, -9.0 / 11, 63.0 / 44, 18.0 / 11, 0, -16.0 / 11},
+    };
+    static const double B[7] = {11.0 / 120, 0, 27.0 / 40, 27.0 / 40, -4.0 / 15, -4.0 / 15,
+                                11.0 / 120};
+    double k[7][6];
     PlantState t = *s;
-    int i;
-    derivative(p, c, s, F, k1);
-    for (i = 0; i < 6; i++) t.q[i] = s->q[i] + 0.5 * h * k1[i];
-    derivative(p, c, &t, F, k2);
-    for (i = 0; i < 6; i++) t.q[i] = s->q[i] + 0.5 * h * k2[i];
-    derivative(p, c, &t, F, k3);
-    for (i = 0; i < 6; i++) t.q[i] = s->q[i] + h * k3[i];
-    derivative(p, c, &t, F, k4);
-    for (i = 0; i < 6; i++) s->q[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+    derivative(p, c, s, F, k[0]);
+    for (int st = 1; st < 7; st++) {
+        for (int i = 0; i < 6; i++) {
+            double sum = 0.0;
+            for (int j = 0; j < st; j++) sum += A[st][j] * k[j][i];
+            t.q[i] = s->q[i] + h * sum;
+        }
+        derivative(p, c, &t, F, k[st]);
+    }
+    for (int i = 0; i < 6; i++) {
+        double sum = 0.0;
+        for (int st = 0; st < 7; st++) sum += B[st] * k[st][i];
+        s->q[i] += h * sum;
+    }
 }
+
+/* The end stop's rules after a sub-step: leaving it, or arriving (the impact). */
+static void end_stop(const Params *p, const Constants *c, PlantState *s) {
+    if (s->stop != 0 && fabs(s->q[0]) < p->track_limit) s->stop = 0; /* left the stop */
+    else if (s->q[0] > p->track_limit) impact(p, c, s, +1);
+    else if (s->q[0] < -p->track_limit) impact(p, c, s, -1);
+}
+
+/* A sub-step in which the cart arrives at a stop or leaves it is taken again in this many
+ * parts, so that the impact, or the release, lands within a quarter sub-step (0.25 ms at the
+ * default 1 ms, as RK4's sub-steps had it), not up to a whole sub-step late. */
+#define STOP_PARTS 4
 
 void model_advance(const Params *p, PlantState *s, double F, double dt, int n) {
     const double h = dt / n;
     Constants c;
     constants_of(p, &c);
     for (int k = 0; k < n; k++) {
-        rk4_step(p, &c, s, F, h);
-        if (s->stop != 0 && fabs(s->q[0]) < p->track_limit) s->stop = 0; /* left the stop */
-        else if (s->q[0] > p->track_limit) impact(p, &c, s, +1);
-        else if (s->q[0] < -p->track_limit) impact(p, &c, s, -1);
+        const PlantState before = *s;
+        rk6_step(p, &c, s, F, h);
+        end_stop(p, &c, s);
+        if (s->stop != before.stop) {
+            *s = before;
+            for (int j = 0; j < STOP_PARTS; j++) {
+                rk6_step(p, &c, s, F, h / STOP_PARTS);
+                end_stop(p, &c, s);
+            }
+        }
     }
 }
 

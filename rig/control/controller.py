@@ -221,9 +221,10 @@ class ControllerNode(Node):
         self._send_command(self._controlword, self._to_torque(force))
         port = self.port
         if port.recording():
-            port.record("/controller/command", {
-                **dict(zip(STATE_NAMES, x, strict=True)), "force_n": force,
-                "enabled": float(enabled)})
+            values = {name: x[i] for i, name in enumerate(STATE_NAMES)}  # not zip(): a call
+            values["force_n"] = force
+            values["enabled"] = float(enabled)
+            port.record("/controller/command", values)
         self.command_sent(force)
 
     # --- extension points for other control laws (rig.control.predictor) -------------

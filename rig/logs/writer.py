@@ -522,6 +522,7 @@ def _compressor(compression: str, zstd_level: int) -> Any:
 
 #: a whole /plant/state message record in ROS 1: _MSG_HEAD's fields, then STATE_ROS1's
 _STATE_ROS1_RECORD: Final = struct.Struct("<BQHIQQ" + STATE_ROS1.format.removeprefix("<")).pack
+_STATE_ROS1_LENGTH: Final = 22 + STATE_ROS1.size  # its record's length field
 _PAD: Final = tuple(bytes(8 - n) for n in range(9))
 _U4H: Final = struct.Struct("<4H").unpack
 _pairs_cache: list[str] = []
@@ -617,7 +618,9 @@ class RunLogWriter(McapFileWriter):
         self._pairs = _pairs()
         self._frame_id = frame_id
         self._frame_id_json = json.dumps(frame_id)
-        self._frame_mid: dict[tuple[int, bool, bool, str, int], str] = {}
+        self._frame_mids: dict[str, dict[int, str]] = {}
+        self._frame_mids_kept = 0
+        self._data_json: dict[bytes, str] = {}
         self._float = f"%.{float_digits}g"
         fields = ",".join(f'"{k}":{self._float}' for k in (*STATE_NAMES, "force_n"))
         self._state_false = "{" + fields + ',"at_limit":false}'
@@ -665,15 +668,22 @@ class RunLogWriter(McapFileWriter):
         try:
             can_id, data, is_extended, is_remote = frame
             n = len(data)
-            mid = self._frame_mid.get((can_id, is_extended, is_remote, sender, n))
+            if n > 8:
+                raise ValueError(f"{n} data bytes")
+            # per sender, by one int: a 5-tuple key took 1k instructions to build and hash
+            key = (can_id << 6) | (n << 2) | (2 if is_extended else 0) | (1 if is_remote else 0)
+            mids = self._frame_mids.get(sender)
+            mid = mids.get(key) if mids is not None else None
             if mid is None:
-                mid = self._new_frame_mid(can_id, is_extended, is_remote, sender, n)
-            a, b, c, d = _U4H(data + _PAD[n])
-            pairs = self._pairs
+                mid = self._new_frame_mid(can_id, is_extended, is_remote, sender, n, key)
+            # a bus repeats its payloads (2 in 3 here); a bytearray is not a key, so not kept
+            values = self._data_json.get(data) if type(data) is bytes else None
+            if values is None:
+                values = self._new_data_json(data, n)
             body = (
                 f'{{"header":{{"stamp":{{"sec":{rx_ns // 1_000_000_000},'
-                f'"nsec":{rx_ns % 1_000_000_000}}},{mid}"data":[{pairs[a]},{pairs[b]},'
-                f'{pairs[c]},{pairs[d]}],"tx_ns":{tx_ns},"rx_ns":{rx_ns}}}'
+                f'"nsec":{rx_ns % 1_000_000_000}}},{mid}"data":[{values}],'
+                f'"tx_ns":{tx_ns},"rx_ns":{rx_ns}}}'
             ).encode()
             seq = (self._seq_frames + 1) & _SEQ_MASK
             rec = _MSG_HEAD(OP_MESSAGE, 22 + len(body), self._ch_frames, seq, rx_ns, tx_ns) + body
@@ -703,13 +713,18 @@ class RunLogWriter(McapFileWriter):
         ``force_n`` the applied force (N); ``at_limit`` whether the cart is against an end stop.
         """
         try:
-            x, th1, th2, dx, dth1, dth2 = state6
             seq = (self._seq_state + 1) & _SEQ_MASK
             if self._state_ros1:  # head and body in one pack: a fixed-size record
-                rec = _STATE_ROS1_RECORD(OP_MESSAGE, 22 + STATE_ROS1.size, self._ch_state, seq,
-                                         t_ns, t_ns, x, th1, th2, dx, dth1, dth2, force_n,
-                                         at_limit)
+                # the six passed on as the objects they are: unpacked into float locals, a
+                # compiled build makes C doubles of them, boxed again for the pack
+                q: tuple[Any, ...] = state6 if isinstance(state6, tuple) else tuple(state6)
+                if len(q) != 6:
+                    raise ValueError(f"{len(q)} state values")
+                rec = _STATE_ROS1_RECORD(OP_MESSAGE, _STATE_ROS1_LENGTH, self._ch_state, seq,
+                                         t_ns, t_ns, q[0], q[1], q[2], q[3], q[4], q[5],
+                                         force_n, at_limit)
             else:
+                x, th1, th2, dx, dth1, dth2 = state6
                 total = x + th1 + th2 + dx + dth1 + dth2 + force_n
                 if total - total == 0.0:  # all finite, in one test instead of seven
                     body = ((self._state_true if at_limit else self._state_false)
@@ -743,7 +758,8 @@ class RunLogWriter(McapFileWriter):
         try:
             if len(values) != len(ch.keys):
                 raise KeyError(f"{len(values)} values for {len(ch.keys)} keys")
-            vals = tuple(map(values.__getitem__, ch.keys))
+            given: Mapping[str, Any] = values  # Any: the numbers stay the objects they are
+            vals = tuple([given[k] for k in ch.keys])
             pack = ch.pack
             if pack is not None:
                 body = pack(*vals)
@@ -846,21 +862,36 @@ class RunLogWriter(McapFileWriter):
             kind = "29" if is_extended else "11"
             raise LogFormatError(f"CAN id {can_id!r} does not fit {kind} bits")
 
+    def _new_data_json(self, data: bytes, n: int) -> str:
+        """The JSON numbers of ``data`` padded to 8 bytes (can_msgs/Frame's uint8[8]), kept
+        for the next frame with the same payload (a bounded cache: cleared at 4096)."""
+        a, b, c, d = _U4H(data + _PAD[n])
+        pairs = self._pairs
+        values = f"{pairs[a]},{pairs[b]},{pairs[c]},{pairs[d]}"
+        if len(self._data_json) >= 4096:
+            self._data_json.clear()
+        self._data_json[bytes(data)] = values
+        return values
+
     def _new_frame_mid(
-        self, can_id: int, is_extended: bool, is_remote: bool, sender: str, n: int
+        self, can_id: int, is_extended: bool, is_remote: bool, sender: str, n: int, key: int
     ) -> str:
+        """The frame's fields between its stamp and its data, kept under ``key`` (its ID,
+        length and flags) for the next frame of that sender."""
         self._check_id(can_id, is_extended)
-        if not isinstance(sender, str) or n > 8:
-            raise LogFormatError(f"frame 0x{can_id:X}: sender must be str and data 0-8 bytes")
-        if len(self._frame_mid) >= 4096:  # bound the cache on a bus with many IDs
-            self._frame_mid.clear()
+        if not isinstance(sender, str):
+            raise LogFormatError(f"frame 0x{can_id:X}: sender must be str")
+        self._frame_mids_kept += 1
+        if self._frame_mids_kept > 4096:  # bound the cache on a bus with many IDs
+            self._frame_mids.clear()
+            self._frame_mids_kept = 1
         mid = (
             f'"frame_id":{self._frame_id_json}}},"id":{can_id},'
             f'"is_rtr":{"true" if is_remote else "false"},'
             f'"is_extended":{"true" if is_extended else "false"},"is_error":false,'
             f'"sender":{json.dumps(sender)},"dlc":{n},'
         )
-        self._frame_mid[(can_id, is_extended, is_remote, sender, n)] = mid
+        self._frame_mids.setdefault(sender, {})[key] = mid
         return mid
 
     def _nonfinite_state(self, state6: Sequence[float], force_n: float, at_limit: bool) -> bytes:

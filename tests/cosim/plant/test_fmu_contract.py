@@ -267,6 +267,26 @@ def test_end_stop_holds_the_cart_and_reports_it(plant: Plant) -> None:
     assert -0.3 < plant.state()[0] < 0.29 and not plant.at_limit()
 
 
+def test_the_stop_is_met_as_finely_as_with_quarter_sub_steps(fmu_paths) -> None:
+    """A 1 ms RK6 sub-step in which the cart arrives at the stop (or leaves it) is taken again
+    in quarters: the impact then comes out as with 0.25 ms sub-steps, to the integration's
+    error, instead of up to 0.75 ms late (measured without the quarters: 1.0e-2 rad/s apart;
+    with them, both are 1.0e-4 rad off a run of 1/256 ms sub-steps)."""
+    params = PlantParams(track_limit=0.3)
+    runs = []
+    for substep in (1e-3, 2.5e-4):
+        with Plant(fmu_paths[2], substep_s=substep) as plant:
+            plant.start(params, (0.0, math.pi, math.pi, 0.0, 0.0, 0.0))  # hanging, pushed right
+            states, held = [], []
+            for _ in range(400):
+                plant.step(30.0)
+                states.append(plant.state())
+                held.append(plant.at_limit())
+            runs.append(np.array(states))
+    assert not held[150] and held[250]  # it hit the stop between, and stays there
+    assert np.max(np.abs(runs[0] - runs[1])) < 1e-11  # measured 4.7e-14
+
+
 @pytest.mark.parametrize("version", [2, 3])
 def test_fmpy_simulate_runs_the_fmu(fmu_paths, version: int) -> None:
     """fmpy's own master (its times, its calls) gives the trajectory the rig's wrapper does."""

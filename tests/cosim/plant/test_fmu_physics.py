@@ -40,7 +40,7 @@ def test_hanging_swing_for_ten_seconds_matches_reference(plant: Plant) -> None:
     x0 = np.array([0.0, math.pi + 4 * DEG, math.pi - 3 * DEG, 0.0, 0.0, 0.0])
     fmu = run_fmu(plant, FREE_TRACK, x0, None, 10_000)
     expected = ref.simulate(x0, FREE_TRACK, None, 1e-3, 10_000)
-    assert np.max(np.abs(fmu[:, 1:3] - expected[:, 1:3])) < 1e-10  # rad; measured 3.7e-12
+    assert np.max(np.abs(fmu[:, 1:3] - expected[:, 1:3])) < 1e-10  # rad; measured 3.0e-12
 
 
 def step_then_sine(t: float) -> float:
@@ -56,8 +56,8 @@ def test_forced_motion_matches_reference(fmu_paths) -> None:
         expected = ref.simulate(x0, params, step_then_sine, 1e-2, 1000)
         for plant in (p2, p3):
             fmu = run_fmu(plant, params, x0, step_then_sine, 1000)
-            assert np.max(np.abs(fmu[:, 1:3] - expected[:, 1:3])) < 1e-10  # rad; measured 2.7e-12
-            assert np.max(np.abs(fmu[:, 0] - expected[:, 0])) < 1e-11  # m; measured 2.0e-13
+            assert np.max(np.abs(fmu[:, 1:3] - expected[:, 1:3])) < 1e-11  # rad; measured 8.9e-13
+            assert np.max(np.abs(fmu[:, 0] - expected[:, 0])) < 5e-12  # m; measured 3.5e-13
     assert np.ptp(expected[:, 0]) > 0.05  # the force really moved the cart
 
 
@@ -66,7 +66,7 @@ def test_energy_is_conserved_without_friction(plant: Plant) -> None:
     fmu = run_fmu(plant, FREE_TRACK, x0, None, 10_000)
     energies = np.array([ref.energy(s, FREE_TRACK) for s in fmu[::10]])
     drift = np.max(np.abs(energies - energies[0])) / abs(energies[0])
-    assert drift < 1e-8  # relative; measured 9.0e-10 (RK4, 0.25 ms sub-steps, 10 s)
+    assert drift < 1e-9  # relative; measured 8.3e-11 (RK6, 1 ms sub-steps, 10 s)
     assert np.max(np.abs(fmu[:, 5])) > 5.0  # it fell and swung hard, not a trivial case
 
 
@@ -77,6 +77,6 @@ def test_friction_dissipates_energy(plant: Plant) -> None:
     e = np.array([ref.energy(s, params) for s in fmu[::100]])
     expected = ref.simulate(x0, params, None, 1e-3, 5000)
     e_ref = np.array([ref.energy(s, params) for s in expected[::100]])
-    assert np.max(np.abs(e - e_ref)) < 1e-11  # J; measured 6.5e-13
+    assert np.max(np.abs(e - e_ref)) < 1e-11  # J; measured 6.4e-13
     # every 0.1 s loses energy (measured at least 3.3e-5 J), 0.057 J in all
     assert np.all(np.diff(e) < -1e-5) and e[-1] < e[0] - 0.05
