@@ -7,7 +7,7 @@ from here, and a test checks that the C code's defaults agree.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import dataclass, fields, replace
 
 from rig.errors import ConfigError
 
@@ -44,7 +44,7 @@ class PlantParams:
     def validated(self) -> PlantParams:
         """Self, after checking the values the FMU would refuse; raises ConfigError."""
         may_be_zero = {"J1", "J2", "f", "b1", "b2", "g"}
-        for name, value in asdict(self).items():
+        for name, value in self.as_dict().items():
             if not math.isfinite(value) or value < 0 or (value == 0 and name not in may_be_zero):
                 raise ConfigError(f"plant parameter {name}={value!r} must be finite and "
                                   f"{'non-negative' if name in may_be_zero else 'positive'}")
@@ -62,9 +62,13 @@ class PlantParams:
         return replace(self, **changes)
 
     def as_dict(self) -> dict[str, float]:
-        return asdict(self)
+        # not dataclasses.asdict: it deep-copies each float (every episode's plant start)
+        return {name: getattr(self, name) for name in _NAMES}
 
 
 def parameter_names() -> list[str]:
     """The FMU parameter names, in declaration order."""
-    return [f.name for f in fields(PlantParams)]
+    return list(_NAMES)
+
+
+_NAMES = tuple(f.name for f in fields(PlantParams))

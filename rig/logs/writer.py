@@ -568,8 +568,11 @@ class RunLogWriter(McapFileWriter):
     ~3.5-5 us), ``signal_encoding="ros1"`` each signal topic whose keys are ROS 1 field names
     (a letter, then letters, digits and ``_``; a topic with other keys stays JSON, so no key
     name can stop a run; the readers decode both). ``frame_id`` is the interface name
-    put in each frame's header; ``zstd_level`` -1 is the fastest level that still compresses
-    well (3 saves 10% of the bytes for 10% more time per frame).
+    put in each frame's header. ``compression``: lz4 by default, the run's own logging being
+    part of its loop: a 10 s episode's 5.0 MB of records take 4.7 ms to compress to 1.43 MB
+    with lz4, 11.3 ms to 1.13 MB with zstd at ``zstd_level`` -1 (the fastest level that still
+    compresses well; 3 saves 10% of the bytes for 10% more time); both are MCAP's standard
+    codecs, which Foxglove and the mcap library read.
 
     SIGKILL loses at most the open chunk: under ``chunk_size`` bytes of message records (see
     the module docstring: at most 327 frames at the default 64 KiB).
@@ -580,7 +583,7 @@ class RunLogWriter(McapFileWriter):
         path: str | os.PathLike[str] | IO[bytes],
         *,
         chunk_size: int = 64 * 1024,
-        compression: Compression = "zstd",
+        compression: Compression = "lz4",
         zstd_level: int = -1,
         float_digits: int = 12,
         frame_id: str = "can0",

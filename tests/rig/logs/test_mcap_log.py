@@ -256,8 +256,9 @@ def test_ros1_signals_and_states_are_the_doubles_logged_as_foxgloves_decoder_rea
 
 def indexed_messages(path: Path) -> list[tuple[int, int]]:
     """(channel id, log time) of every message, read where each chunk's message index records
-    point (mcap's StreamReader for the records, zstandard for the chunks), each entry checked
-    against the message record found there."""
+    point (mcap's StreamReader for the records, lz4 and zstandard for the chunks), each entry
+    checked against the message record found there."""
+    import lz4.frame
     import zstandard
     found = []
     chunk = b""
@@ -265,8 +266,8 @@ def indexed_messages(path: Path) -> list[tuple[int, int]]:
         for rec in StreamReader(f, emit_chunks=True, validate_crcs=True).records:
             name = type(rec).__name__
             if name == "Chunk":
-                chunk = (zstandard.ZstdDecompressor().decompress(rec.data)
-                         if rec.compression == "zstd" else rec.data)
+                chunk = {"zstd": zstandard.ZstdDecompressor().decompress,
+                         "lz4": lz4.frame.decompress}.get(rec.compression, bytes)(rec.data)
             elif name == "MessageIndex":
                 for log_time, offset in rec.records:
                     op, _, channel_id, _, at = struct.unpack_from("<BQHIQ", chunk, offset)
@@ -318,7 +319,7 @@ def test_signal_keys_come_from_either_schema_and_a_bad_one_is_named() -> None:
             mcap_read.signal_keys(info(encoding, bad))
 
 
-@pytest.mark.parametrize("compression", ["lz4", "none"])
+@pytest.mark.parametrize("compression", ["zstd", "none"])
 def test_other_compressions(tmp_path: Path, compression: Any) -> None:
     path = tmp_path / f"{compression}.mcap"
     frames = synthetic_frames(500)
