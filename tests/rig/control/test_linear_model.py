@@ -24,7 +24,7 @@ def fmu_jacobian(plant: Plant, params: PlantParams, h: float = 1e-3,
     """A and B of the FMU at upright, from central differences of its one-step flow map.
 
     The flow map over h is Phi = e^{A h} and Gamma = int_0^h e^{A s} ds B; A = logm(Phi) / h,
-    B from Gamma. The FMU's RK4 error over h is far below the tolerance asked of this.
+    B from Gamma. The FMU's RK6 error over h is far below the tolerance asked of this.
     """
     def flow(x0: np.ndarray, force: float) -> np.ndarray:
         plant.start(params, tuple(x0))
