@@ -246,17 +246,13 @@ class _Scan:
             self.chunks += 1
             for r in inner:
                 if isinstance(r, _Message):
-                    if r.channel_id not in self.channels:
-                        raise ValueError(f"a message on channel {r.channel_id}, never defined")
-                    yield r
+                    yield self._known(r)
                 else:
                     yield from self._record(r, at)
         elif isinstance(rec, Message):
             if self.messages:
-                if rec.channel_id not in self.channels:
-                    raise ValueError(f"a message on channel {rec.channel_id}, never defined")
-                yield _Message(rec.channel_id, rec.sequence, rec.log_time, rec.publish_time,
-                               bytes(rec.data))
+                yield self._known(_Message(rec.channel_id, rec.sequence, rec.log_time,
+                                           rec.publish_time, bytes(rec.data)))
         elif isinstance(rec, Schema):
             self._schemas[rec.id] = _Schema(rec.id, rec.name, rec.encoding, bytes(rec.data))
         elif isinstance(rec, Channel):
@@ -264,6 +260,12 @@ class _Scan:
         elif isinstance(rec, Metadata):
             yield _Metadata(rec.name, dict(rec.metadata))
         # indexes, statistics, attachments: nothing a reader here needs
+
+    def _known(self, msg: _Message) -> _Message:
+        """``msg``, whose channel must come before it (a ValueError: damage)."""
+        if msg.channel_id not in self.channels:
+            raise ValueError(f"a message on channel {msg.channel_id}, never defined")
+        return msg
 
     def _chunk_records(self, rec: Chunk) -> Iterator[_Message | Schema | Channel]:
         """A chunk's messages (as :class:`_Message`), schemas and channels, in order,
@@ -281,7 +283,8 @@ class _Scan:
                 if length < _MESSAGE_HEAD.size:
                     raise ValueError(f"a message record of {length} bytes")
                 channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, body)
-                yield _Message(channel_id, sequence, log_time, publish_time, data[body + 22:pos])
+                yield _Message(channel_id, sequence, log_time, publish_time,
+                               data[body + _MESSAGE_HEAD.size:pos])
             elif op == OP_CHANNEL or op == OP_SCHEMA:  # few: mcap's parsers
                 record = ReadDataStream(io.BytesIO(data[body:pos]))
                 yield Channel.read(record) if op == OP_CHANNEL else Schema.read(record)

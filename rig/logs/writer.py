@@ -469,7 +469,6 @@ class McapFileWriter:
             entries.append(struct.unpack_from("<Q", data, pos + 15)[0])
             entries.append(pos)
             pos += 9 + length
-        self._buf_len = len(data)
 
     def _summary_and_footer(self) -> bytes:
         counts = b"".join(struct.pack("<HQ", c, n) for c, n in self._counts.items())
