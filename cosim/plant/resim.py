@@ -10,6 +10,10 @@ steps the FMU to exactly the instants the original run did (each SYNC sample, ea
 change): with the same FMU the trajectory comes back bit for bit, and a difference measures a
 different FMU or plant parameters. The frames the nodes send go nowhere: nothing listens.
 
+A frame that reached a real-time plant side after its plant had passed the frame's rx time
+acted where the plant was (cosim.realtime.plant_side); its ``plant_ahead`` event on
+``/events`` says how much later, and the frame is delivered then here too.
+
 The recorded ``force_n`` of each state is compared too: it checks the force schedule.
 """
 
@@ -17,7 +21,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -28,7 +32,8 @@ from cosim.virtual.episode import start_state
 from cosim.virtual.master import VirtualTimeMaster
 from rig.bus.frames import TimedFrame
 from rig.errors import LogFormatError
-from rig.logs.reader import read_frames, read_topic
+from rig.logs.events import PLANT_AHEAD, TOPIC_EVENTS
+from rig.logs.reader import channels, read_frames, read_topic
 from rig.logs.run_config import read_logged_config
 from rig.logs.writer import TOPIC_STATE
 from rig.plant_params import PlantParams
@@ -66,21 +71,44 @@ class PlantResimReport:
 
 class FrameFeed:
     """Delivers recorded frames (those with an ID in ``wanted``) through the master's bus at
-    their recorded rx times, one scheduled at a time; call :meth:`next` once to begin."""
+    their recorded rx times, one scheduled at a time; call :meth:`next` once to begin.
+
+    ``acted_at`` maps the rx time of a frame that found the real-time plant past it to the
+    time the plant acted on it (:func:`plant_ahead_times`): it is delivered then instead."""
 
     def __init__(self, master: VirtualTimeMaster, frames: Iterator[TimedFrame],
-                 wanted: frozenset[int]) -> None:
+                 wanted: frozenset[int], acted_at: Mapping[int, int] | None = None) -> None:
         self._master, self._frames, self._wanted = master, frames, wanted
+        self._acted_at = acted_at or {}
 
     def next(self) -> None:
         for tf in self._frames:
             if tf.frame.can_id in self._wanted:
-                self._master.schedule(tf.rx_ns, self._deliver, tf)
+                at = self._acted_at.get(tf.rx_ns, tf.rx_ns)
+                self._master.schedule(at, self._deliver, tf)
                 return
 
     def _deliver(self, tf: TimedFrame) -> None:
         self._master.bus.deliver(tf.frame, tf.sender, tf.tx_ns, tf.rx_ns)
         self.next()
+
+
+def plant_ahead_times(path: PathLike, origin_ns: int) -> dict[int, int]:
+    """rx time -> the time the plant acted on it, of each event of the run logged at ``path``
+    that found its real-time plant past it (``plant_ahead``), on the plant's clock (log time
+    less ``origin_ns``)."""
+    if TOPIC_EVENTS not in channels(path):
+        return {}
+    acted: dict[int, int] = {}
+    for t_ns, ev in read_topic(path, TOPIC_EVENTS):
+        if ev.get("kind") != PLANT_AHEAD:
+            continue
+        try:
+            acted[t_ns - origin_ns] = t_ns - origin_ns + int(ev["ahead_ns"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise LogFormatError(f"{os.fspath(path)}: a {PLANT_AHEAD} event at {t_ns} ns "
+                                 f"lacks its ahead_ns: {exc}") from exc
+    return acted
 
 
 def _initial_state(episode: dict[str, Any]) -> tuple[float, ...]:
@@ -138,7 +166,8 @@ def resimulate_plant(path: PathLike, *, plant: Plant | None = None,
         master.add_nodes(nodes)
         frames = (tf._replace(tx_ns=tf.tx_ns - origin, rx_ns=tf.rx_ns - origin)
                   for tf in read_frames(path))
-        FrameFeed(master, frames, frozenset().union(*(n.accepts for n in nodes))).next()
+        FrameFeed(master, frames, frozenset().union(*(n.accepts for n in nodes)),
+                  plant_ahead_times(path, origin)).next()
         master.run(recorded[-1][0])
         return _compare(recorded, trajectory, forces.changes,
                         sha256(plant.path) == logged.fmu_sha256)

@@ -74,7 +74,8 @@ def run_realtime_episode(cfg: EpisodeConfig, bus: BusOptions, *, log_path: Path 
             if log is not None:
                 result.log_path = str(log_path)
                 log.close({**result.as_dict(), "realtime": outcome.as_dict(),
-                           "plant_origin_ns": side.access.origin_ns})
+                           "plant_origin_ns": side.access.origin_ns,
+                           "plant_ahead": side.access.plant_ahead})
         if log_path is not None:
             from rig.logs.reader import read_frames
             result.loop_delay = measure_loop_delays(read_frames(log_path)).as_dict()

@@ -50,6 +50,7 @@ from rig.canopen.protocol import (
     decode_nmt,
 )
 from rig.control.supervision import payloads_text
+from rig.logs.events import PLANT_AHEAD, EventLog
 from rig.logs.run_meta import realtime_fields
 from rig.logs.writer import RunLogWriter
 from rig.realtime.clock import RunClock
@@ -72,8 +73,11 @@ class RealTimePlant:
 
     A node that touches the plant finds it at exactly the time of the event it handles (the
     runner's ``event_ns``: a frame's receive time); between events :meth:`tick` follows the
-    wall clock in whole plant steps. ``event_ns`` and ``stop_run`` are to be wired to the
-    runner (:meth:`PlantSide.wire`).
+    wall clock in whole plant steps, SETTLE_NS behind it. A frame that reaches this process
+    later than that after its rx time finds the plant past it (the plant never steps back):
+    it acts where the plant is, ``plant_ahead`` counts it and the log has a ``plant_ahead``
+    event. ``event_ns``, ``events`` and ``stop_run`` are to be wired to the runner
+    (:meth:`PlantSide.wire`).
     """
 
     def __init__(self, plant: Plant, run: PlantRunConfig, log: RunLogWriter | None) -> None:
@@ -84,6 +88,9 @@ class RealTimePlant:
         self.stepper: PlantStepper | None = None
         self.event_ns: Callable[[], int] = lambda: self.last_tick_ns
         self.stop_run: Callable[[str], None] = lambda why: None
+        self.events: EventLog | None = None  # the runner's, for plant_ahead events
+        self.plant_ahead = 0  # events that found the plant past their time
+        self._ahead_of: int | None = None  # the last of them (one count per event)
         self._force = 0.0
 
     def begin(self, now_ns: int) -> None:
@@ -102,11 +109,29 @@ class RealTimePlant:
         return self._advance(now_ns - SETTLE_NS, now_ns, whole_steps=True)
 
     def to_event_time(self) -> None:
-        """Step the plant to exactly the time of the event being handled."""
+        """Step the plant to exactly the time of the event being handled; if the plant is
+        past it already, the event acts where the plant is, which the log says."""
         now = self.event_ns()
+        stepper, origin = self.stepper, self.origin_ns
+        if stepper is not None and origin is not None and now - origin < stepper.plant_ns \
+                and now != self._ahead_of:
+            self._plant_ahead(now, stepper.plant_ns + origin - now)
         reason = self._advance(now, now, whole_steps=False)
         if reason is not None:
             self.stop_run(reason)
+
+    def _plant_ahead(self, event_ns: int, ahead_ns: int) -> None:
+        """The event at ``event_ns`` reached the plant ``ahead_ns`` after its time (its frame
+        was stamped longer ago than SETTLE_NS when this process got it: a stall, or a step of
+        CLOCK_REALTIME): counted, and an event in the log (once per event) so that a
+        re-simulation delivers the frame where the plant was."""
+        self._ahead_of = event_ns
+        self.plant_ahead += 1
+        if self.events is not None:
+            self.events.event(event_ns, "plant", PLANT_AHEAD, {
+                "ahead_ns": ahead_ns,
+                "detail": f"an event reached the plant {ahead_ns / 1e6:.3f} ms after its "
+                          "time: it acted there"})
 
     def _advance(self, to_ns: int, now_ns: int, *, whole_steps: bool) -> str | None:
         if self.stepper is None or self.origin_ns is None:
@@ -183,6 +208,7 @@ class PlantSide:
     def wire(self, runner: RealTimeRunner) -> None:
         """Let the runner's event time and stop request reach the plant and the session."""
         self.access.event_ns = lambda: runner.event_ns
+        self.access.events = runner.events
         self.access.stop_run = self.session.stop_run = runner.request_stop
 
     @classmethod
@@ -261,6 +287,7 @@ def run_drive(run: PlantRunConfig, bus: BusOptions, *, log_path: Path | None = N
             log_fall(runner, side.access, result)
             summary = {"side": "drive", "result": result.as_dict(), "runner": outcome.as_dict(),
                        "plant_origin_ns": side.access.origin_ns,
+                       "plant_ahead": side.access.plant_ahead,
                        "nodes": {n.name: n.summary() for n in side.nodes},
                        "faults": faults.summary() if faults is not None else None}
             if log is not None:

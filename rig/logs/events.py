@@ -27,6 +27,10 @@ NOT_HANDLED: Final = "not_handled"
 #: A timer a real-time runner fired a control period or more late, with its exact lateness
 #: (``late_ns``), which a re-simulation gives the node as the runner did.
 OVERRUN: Final = "overrun"
+#: A node of a real-time plant side acted on the plant as of a time the plant had already
+#: passed (cosim.realtime.plant_side): it acted ``ahead_ns`` later, where the plant was, and a
+#: re-simulation of the log (cosim.plant.resim) delivers that frame there too.
+PLANT_AHEAD: Final = "plant_ahead"
 
 _SCHEMA: Final = {
     "type": "object",

@@ -142,11 +142,13 @@ def test_the_real_time_log_re_simulates_bit_for_bit(virtual_run: tuple[Any, Runn
     """Nodes handle each frame as of its rx time, the plant steps as in virtual time: the
     recorded commands drive a fresh plant along the recorded trajectory exactly, and the
     rebuilt controller answers the recorded feedback with the recorded commands."""
-    _, _, log = virtual_run
+    _, runner, log = virtual_run
     plant = resimulate_plant(log)
     assert plant.states >= 4000
     assert plant.max_state_deviation == 0.0 and plant.max_force_deviation_n == 0.0, \
-        plant.describe()
+        (f"{plant.describe()}; CLOCK_REALTIME offset moved by up to "
+         f"{runner.clock_offset_drift_ns} ns, handled late {runner.handled_late}, plant "
+         f"ahead {read_metadata(log)['summary']['plant_ahead']}")
     check = check_controller(log)
     assert check.ok, check.describe()
     assert check.by_id[0x201] > 700 and check.tx_lag_ns is not None
@@ -155,6 +157,57 @@ def test_the_real_time_log_re_simulates_bit_for_bit(virtual_run: tuple[Any, Runn
     assert changed.first_difference is not None
     assert changed.first_difference.expected is not None
     assert changed.first_difference.expected.frame.can_id == 0x201
+
+
+class _StaleSyncBus(VirtualBus):
+    """python-can's virtual bus whose every ``every``-th SYNC comes stamped ``stale_s`` earlier
+    than it was sent: as if this process had got it that much after the bus stamped it (a
+    stall between the two, or CLOCK_REALTIME stepped back). Only one sent more than
+    ``stale_s`` + 0.3 ms after the SYNC before it, so that the stamps keep their order."""
+
+    def __init__(self, channel: str, every: int, stale_s: float) -> None:
+        super().__init__(channel=channel, receive_own_messages=True)
+        self._every, self._stale_s, self._syncs = every, stale_s, 0
+        self._last_sync_s: float | None = None
+        self.staled = 0
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        msg, filtered = super()._recv_internal(timeout)
+        if msg is not None and msg.arbitration_id == 0x080:
+            self._syncs += 1
+            last, self._last_sync_s = self._last_sync_s, msg.timestamp
+            if (self._syncs % self._every == 0 and last is not None
+                    and msg.timestamp - last > self._stale_s + 3e-4):
+                msg.timestamp -= self._stale_s
+                self.staled += 1
+        return msg, filtered
+
+
+@pytest.mark.realtime
+def test_a_frame_that_finds_the_plant_past_it_still_re_simulates_bit_for_bit(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A SYNC stamped 4 ms before this process got it finds the plant, stepped towards the
+    wall clock meanwhile (SETTLE_NS behind it, 2 ms), past its rx time: the drive and the
+    encoders act where the plant is. Each such SYNC is counted and a plant_ahead event, and
+    the re-simulation delivers it there (delivered at its rx time, measured: the re-simulated
+    plant stops at an instant the real one never did, and parts from the log by 1e-10)."""
+    import cosim.realtime.episode as episode_module
+
+    options = _virtual()
+    bus = _StaleSyncBus(options.channel, every=20, stale_s=0.004)
+    monkeypatch.setattr(episode_module, "open_bus", lambda _: bus)
+    log = tmp_path / "stale.mcap"
+    result, _ = run_realtime_episode(_episode(2.0), options, log_path=log)
+    assert not result.fell and bus.staled >= 10
+    ahead = [m for _, m in read_topic(log, "/events") if m["kind"] == "plant_ahead"]
+    counted = json.loads(read_metadata(log)["summary"]["plant_ahead"])
+    # ahead unless the wake-up that sent it did not follow the clock (a frame came first)
+    assert bus.staled >= len(ahead) == counted >= bus.staled // 2, (len(ahead), bus.staled)
+    assert all(0 < m["ahead_ns"] <= 2 * MS for m in ahead), ahead
+    plant = resimulate_plant(log)
+    assert plant.states >= 2000
+    assert plant.max_state_deviation == 0.0 and plant.max_force_deviation_n == 0.0, \
+        plant.describe()
 
 
 # --- the runner's rules, with small nodes -------------------------------------------------
