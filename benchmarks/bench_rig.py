@@ -44,6 +44,13 @@ def episode_config() -> EpisodeConfig:
                          duration_s=DURATION_S)
 
 
+def bare_plant_loop(plant: Plant, x0: tuple[float, ...], steps: int) -> None:
+    """The baseline: ``steps`` plain FMI steps of ``plant`` from ``x0``, no force, no stop."""
+    plant.start(PlantParams(track_limit=100.0), x0)
+    for _ in range(steps):
+        plant.step(0.0)
+
+
 def main() -> None:
     plant = Plant()
     cfg = episode_config()
@@ -51,9 +58,7 @@ def main() -> None:
     steps = round(DURATION_S / (plant.step_ns * 1e-9))
 
     def bare() -> None:
-        plant.start(PlantParams(track_limit=100.0), x0)
-        for _ in range(steps):
-            plant.step(0.0)
+        bare_plant_loop(plant, x0, steps)
 
     def bare_fast() -> None:  # the rig's own step: one foreign call (dipStepState)
         plant.start(PlantParams(track_limit=100.0), x0)

@@ -9,12 +9,14 @@ and the best candidate's logged episode).
 Baseline: ``tune_on_rig(..., prune=False)`` in this process, every one of the 420 fitness
 episodes (10 s, 3 deg tilt, true delay on the command path) run to its end, one after
 another. Default: what ``dip-rig tune`` does, ``tune_on_rig`` with ``make_executor("auto")``.
-Every row must find the same best (zeta, wn), the same best fitness and the same convergence
-history as the baseline; the table says whether it did. Ratios are wall time to the
-baseline's (below 1: faster). One run each, all in this script run, so a busy machine slows
-them alike; ``--logged`` adds the serial run with an MCAP log of every episode. With the
-compiled hot path (rig.compiled) in use, the default tuning also runs in plain Python (a child
-process with DIP_RIG_PURE_PYTHON=1) and must give the same result.
+A row for as many bare plant loops (bench_rig's baseline, one per episode) shows what
+stepping the FMU alone would cost. Every row must find the same best (zeta, wn), the same
+best fitness and the same convergence history as the baseline; the table says whether it
+did. Ratios are wall time to the baseline's (below 1: faster). One run each, all in this
+script run, so a busy machine slows them alike; ``--logged`` adds the serial run with an
+MCAP log of every episode. With the compiled hot path (rig.compiled) in use, the default
+tuning also runs in plain Python (a child process with DIP_RIG_PURE_PYTHON=1) and must give
+the same result.
 """
 
 from __future__ import annotations
@@ -31,7 +33,9 @@ from concurrent.futures import Executor
 from pathlib import Path
 
 from _timing import table
+from bench_rig import bare_plant_loop
 
+from cosim.plant.fmu_plant import Plant
 from cosim.studies.paper_model import tune_paper
 from cosim.virtual.episode import EpisodeConfig
 from cosim.virtual.episode_runner import VirtualEpisodeRunner
@@ -110,6 +114,8 @@ def main() -> None:
             results.append(("serial unpruned, every episode logged to MCAP",
                             run(InlineExecutor(), prune=False, log_dir=Path(tmp))))
     pade = tune_paper(spec.delay_s, "corrected", seed=spec.seed)
+    bare_wall = _bare_loops(runner, base.evaluations)
+    default = results[1][1]
 
     print(f"20 x 20 bat tuning, delay {spec.delay_s:g} s, seed {spec.seed}, "
           f"{base.evaluations} episodes of 10 s each; best {base.fitness:.6g} at "
@@ -128,17 +134,32 @@ def main() -> None:
                  f"{base.wall_time_s / command_wall:5.2f}x faster (start, imports, pool, the "
                  f"tuning, the best's log); same best and history: "
                  f"{'yes' if command_same else 'NO'}"))
+    rows.append((f"{base.evaluations} bare plant loops (Plant.step)", bare_wall,
+                 f"one per episode, {runner.duration_s:g} s each, in one process: "
+                 f"the default tuning is {default.wall_time_s / bare_wall:.2f}x these"))
     rows.append(("paper's linear model + corrected Pade", pade.computation_s,
                  f"best {pade.fitness:.5g} at ({pade.zeta:.4f}, {pade.wn:.4f})"))
     table(rows, baseline=base.wall_time_s, unit="wall (s)")
     lo, hi = min(PAPER_TIMES_S), max(PAPER_TIMES_S)
     print(f"{'paper, Table II (its linear model, its machine)':44s} {lo:5.2f}-{hi:5.2f}")
     print(f"compiled hot path: {compiled.active() or 'none (plain Python)'}")
-    default = results[1][1]
     speed = base.wall_time_s / default.wall_time_s
     print(f"default tuning: {default.wall_time_s:.1f} s, {speed:.2f}x the baseline's speed; "
           f"the whole `dip-rig tune` {command_wall:.1f} s (paper {lo:.1f}-{hi:.1f} s; goal 4 s "
           "here)")
+
+
+def _bare_loops(runner: VirtualEpisodeRunner, n: int) -> float:
+    """Wall time of ``n`` bare plant loops (bench_rig's baseline) of an episode's length from
+    its start state, s: what stepping the FMU alone costs for as many episodes."""
+    cfg = runner.template
+    with Plant(step_ns=cfg.sim.plant_step_ns) as plant:
+        steps = round(cfg.duration_s / (plant.step_ns * 1e-9))
+        x0 = cfg.initial_state()
+        started = time.perf_counter()
+        for _ in range(n):
+            bare_plant_loop(plant, x0, steps)
+        return time.perf_counter() - started
 
 
 def _whole_command(delay: float, seed: int, base: TuningResult) -> tuple[float, bool]:
