@@ -4,11 +4,13 @@ trajectory with the logged ``/plant/state``.
 The commands reach the plant as they did in the run: the recorded frames that the simulated
 drive and encoders accept (SYNC, NMT, the drive's RPDO1, the controller's heartbeat) are
 delivered to fresh :class:`SimulatedDrive` / :class:`SimulatedEncoder` nodes at their recorded
-rx times, on a :class:`VirtualTimeMaster` around the fresh plant. So the drive's own logic (its
-CiA 402 state, torque saturation, heartbeat watchdog) turns them into forces, and the master
-steps the FMU to exactly the instants the original run did (each SYNC sample, each force
-change): with the same FMU the trajectory comes back bit for bit, and a difference measures a
-different FMU or plant parameters. The frames the nodes send go nowhere: nothing listens.
+rx times, on a :class:`VirtualTimeMaster` around the fresh plant, started when the run's were
+(the log's ``plant_start``: a real-time run's devices start with its runner, before the
+plant). So the drive's own logic (its CiA 402 state, torque saturation, the watchdog on its
+timer grid) turns them into forces, and the master steps the FMU to exactly the instants
+the original run did (each SYNC sample, each force change): with the same FMU the
+trajectory comes back bit for bit, and a difference measures a different FMU or plant
+parameters. The frames the nodes send go nowhere: nothing listens.
 
 A frame that reached a real-time plant side after its plant had passed the frame's rx time
 acted where the plant was (cosim.realtime.plant_side); its ``plant_ahead`` event on
@@ -158,7 +160,10 @@ def resimulate_plant(path: PathLike, *, plant: Plant | None = None,
         def keep(t_ns: int, s: tuple[float, ...]) -> None:
             trajectory[t_ns] = s
 
-        master = VirtualTimeMaster(plant, logged.rig, sim, observer=keep)
+        # the devices start when they did (their timers' grid: the drive's watchdog acts on
+        # it), which in a real-time run is before the plant's t = 0
+        nodes_start = min(logged.plant_nodes_start_ns - origin, 0)
+        master = VirtualTimeMaster(plant, logged.rig, sim, observer=keep, start_ns=nodes_start)
         forces = _ForceLog(master)
         nodes = [SimulatedDrive(logged.rig, forces),
                  SimulatedEncoder(logged.rig, master, upper=False, sim=sim),
@@ -168,6 +173,8 @@ def resimulate_plant(path: PathLike, *, plant: Plant | None = None,
                   for tf in read_frames(path))
         FrameFeed(master, frames, frozenset().union(*(n.accepts for n in nodes)),
                   plant_ahead_times(path, origin)).next()
+        if nodes_start < 0:
+            master.run_until(lambda: False, 0)  # what came before the plant started
         master.run(recorded[-1][0])
         return _compare(recorded, trajectory, forces.changes,
                         sha256(plant.path) == logged.fmu_sha256)

@@ -84,6 +84,7 @@ class RealTimePlant:
         self.plant, self.run, self.log = plant, run, log
         self.watch = episode_watch(run, None, run.sim.plant_step_ns)
         self.origin_ns: int | None = None  # run-clock time of the plant's t = 0
+        self.nodes_started_ns = 0  # run-clock time the plant-side nodes started (their timers)
         self.last_tick_ns = 0  # latest run-clock time the plant was stepped towards
         self.stepper: PlantStepper | None = None
         self.event_ns: Callable[[], int] = lambda: self.last_tick_ns
@@ -100,7 +101,8 @@ class RealTimePlant:
                                     observer=self.watch, log_offset_ns=now_ns)
         self.stepper.force = self._force
         if self.log is not None:  # at once, so that a killed run's log has it too
-            self.log.metadata("plant_start", {"origin_ns": str(now_ns)})
+            self.log.metadata("plant_start", {"origin_ns": str(now_ns),
+                                              "nodes_started_ns": str(self.nodes_started_ns)})
 
     def tick(self, now_ns: int) -> str | None:
         """The wall clock reads ``now_ns``: step the plant by whole steps up to SETTLE_NS
@@ -174,6 +176,11 @@ class PlantSession(Node):
         self.stop_run: Callable[[str], None] = lambda why: None  # the runner's request_stop
         self.duration_ns = seconds_to_ns(plant.run.duration_s, "duration")
         self.network_stopped = False
+
+    def start(self, now_ns: int) -> None:
+        # the runner starts every node at this instant: the drive's and encoders' timers
+        # keep its grid, which a re-simulation of the log must give them too
+        self.plant.nodes_started_ns = now_ns
 
     def on_frame(self, frame: Frame, now_ns: int) -> None:
         command, target = decode_nmt(frame.data)

@@ -239,7 +239,7 @@ def _bring_up(master: VirtualTimeMaster, rig: RigConfig, options: VirtualBringup
         raise ConfigError("the simulated drive reported another scaling than the rig's: "
                           f"{'; '.join(report.adopted)}")
     if log is not None:
-        log.metadata("plant_start", {"origin_ns": str(start_ns)})
+        log.metadata("plant_start", {"origin_ns": str(start_ns), "nodes_started_ns": "0"})
     return {**report.as_dict(), "loop_start_s": start_ns / NS,
             "wall_time_s": time.perf_counter() - began}
 

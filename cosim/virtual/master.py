@@ -90,12 +90,13 @@ class VirtualTimeMaster:
     """Runs plant, nodes and bus together. Plant-side nodes get ``self`` as their PlantAccess."""
 
     def __init__(self, plant: Plant, rig: RigConfig, sim: SimConfig, *,
-                 log: RunLogWriter | None = None, observer: StepObserver | None = None) -> None:
+                 log: RunLogWriter | None = None, observer: StepObserver | None = None,
+                 start_ns: int = 0) -> None:
         self.plant = plant
         self.rig = rig
         self.log = log
         self.events = EventLog(log) if log is not None else None
-        self.now = 0
+        self.now = start_ns  # the clock's first reading: nodes may start before the plant
         self._queue = EventQueue()
         self.bus = VirtualCanBus(rig, self._queue)
         self.bus.deliver = self._deliver

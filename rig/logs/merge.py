@@ -221,9 +221,11 @@ def _merged_metadata(sides: list[SideLog], base_epoch: int) -> dict[str, dict[st
         if "provenance" in s.metadata and ("provenance" not in records or "fmu_sha256"
                                            in s.metadata["provenance"]):
             records["provenance"] = s.metadata["provenance"]
-        if "plant_start" in s.metadata:  # plant t = 0 on the merged clock
-            origin = int(s.metadata["plant_start"]["origin_ns"]) + s.shift_ns
-            records["plant_start"] = {"origin_ns": str(origin)}
+        if "plant_start" in s.metadata:  # plant t = 0 (and its nodes' start) on the merged clock
+            records["plant_start"] = {
+                key: str(int(value) + s.shift_ns)
+                for key, value in s.metadata["plant_start"].items()
+                if key in ("origin_ns", "nodes_started_ns")}
         for name, record in s.metadata.items():
             records[f"{s.side}.{name}"] = record
     return records

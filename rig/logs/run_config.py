@@ -49,6 +49,9 @@ class LoggedConfig:
     fmu_sha256: str
     path: str = ""
     plant_origin_ns: int = 0  # log time of the plant's t = 0 (a wall-clock log's plant start)
+    #: log time the plant side's nodes (drive, encoders) started: their timers' grid (a log
+    #: that does not say: the plant's t = 0)
+    plant_nodes_start_ns: int = 0
     side: str = ""  # a real-time run's "drive" or "control" log, "both", "merged"; "" virtual
     sim: dict[str, Any] = dataclasses.field(default_factory=dict)
 
@@ -193,6 +196,8 @@ def read_logged_config(path: PathLike) -> LoggedConfig:
     try:
         rig, sim = split_rig_json(config["rig"], _json_dict(config["sim"], "sim configuration")
                                   if "sim" in config else None)
+        plant_start = meta.get("plant_start", {})
+        origin = _int(plant_start.get("origin_ns", "0"), "plant_start origin_ns")
         return LoggedConfig(
             rig=_rig_config(rig),
             controller=(controller_config_from_json(config["controller"])
@@ -203,8 +208,9 @@ def read_logged_config(path: PathLike) -> LoggedConfig:
             clock=config.get("clock", ""),
             fmu_sha256=meta.get("provenance", {}).get("fmu_sha256", ""),
             path=where,
-            plant_origin_ns=_int(meta.get("plant_start", {}).get("origin_ns", "0"),
-                                 "plant_start origin_ns"),
+            plant_origin_ns=origin,
+            plant_nodes_start_ns=_int(plant_start.get("nodes_started_ns", str(origin)),
+                                      "plant_start nodes_started_ns"),
             side=config.get("side", ""),
             sim=sim,
         )

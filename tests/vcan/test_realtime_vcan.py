@@ -29,6 +29,7 @@ import pytest
 from rig_run import CONTROLLER, THETA1_AGREEMENT_DEG, real_vs_virtual_theta1
 
 from cosim.plant.feedback_resim import resimulate_feedback
+from cosim.plant.resim import resimulate_plant
 from cosim.virtual.episode import EpisodeConfig, run_episode
 from rig.bus.config import BusOptions
 from rig.bus.frames import FOREIGN
@@ -234,6 +235,20 @@ def test_the_controller_re_simulates_on_the_real_time_log(run: RealtimeRun) -> N
     assert check.ok, check.describe()
     assert check.by_id[COMMAND_ID] > 0.9 * run.summary["controller"]["sync_cycles"]
     assert check.tx_lag_ns is not None
+
+
+def test_the_plant_re_simulates_bit_for_bit_on_the_drive_and_merged_logs(run: RealtimeRun
+                                                                         ) -> None:
+    """The drive side stepped its plant as of each frame's kernel rx time, its devices on the
+    timer grid its runner started them on: the recorded commands drive a fresh plant along
+    the recorded trajectory exactly, from the drive's own log and from the merged one (whose
+    clock is shifted: plant_start and the plant_ahead events move with it)."""
+    assert run.merged_log is not None
+    for path in (run.side_logs["drive"], run.merged_log):
+        plant = resimulate_plant(path)
+        assert plant.states > 0.9 * run.summary["controller"]["sync_cycles"] * 5, path
+        assert plant.max_state_deviation == 0.0 and plant.max_force_deviation_n == 0.0, \
+            f"{path}: {plant.describe()}"
 
 
 # --- killing one side ------------------------------------------------------------------------

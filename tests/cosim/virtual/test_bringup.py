@@ -86,7 +86,8 @@ def test_the_bring_up_is_logged_before_the_loop(runs: dict[str, tuple[EpisodeRes
     assert (0x6060, 0) in downloads and (0x1600, 1) in downloads
     assert requests[-1].rx_ns < START_NS <= min(tf.rx_ns for tf in frames
                                                  if tf.sender == "controller")
-    assert read_metadata(log)["plant_start"] == {"origin_ns": str(START_NS)}
+    assert read_metadata(log)["plant_start"] == {"origin_ns": str(START_NS),
+                                                 "nodes_started_ns": "0"}
     assert result.bringup["loop_start_s"] == 0.1  # type: ignore[index]
 
 

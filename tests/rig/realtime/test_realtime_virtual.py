@@ -210,6 +210,29 @@ def test_a_frame_that_finds_the_plant_past_it_still_re_simulates_bit_for_bit(
         plant.describe()
 
 
+@pytest.mark.realtime
+def test_a_safe_stop_of_the_drives_watchdog_re_simulates_bit_for_bit(tmp_path: Path) -> None:
+    """The controller's frames lost for 50 ms: the drive's watchdog, on the timer grid its
+    runner started it on (before the plant's t = 0, the log's plant_start says when), takes
+    the torque off. The re-simulated drive runs on that grid too, so its safe stop comes at the
+    same instant (started at the plant's t = 0 it came up to a period off: measured, the
+    trajectories then part by 0.08 rad/s and the forces by 1.1 N)."""
+    rig = replace(RigConfig().with_delay(command_s=DELAY_S),
+                  faults=("silence:node=controller,at=1,for=0.05",))
+    log = tmp_path / "silenced.mcap"
+    run_realtime_episode(EpisodeConfig(controller=CONTROLLER, rig=rig, duration_s=2.0),
+                         _virtual(), log_path=log)
+    stops = [m for _, m in read_topic(log, "/events")
+             if m["source"] == "drive" and m["kind"] == "safe stop"]
+    assert len(stops) == 1 and stops[0]["cause"].endswith("lost"), stops
+    start = read_metadata(log)["plant_start"]
+    assert int(start["nodes_started_ns"]) < int(start["origin_ns"])
+    plant = resimulate_plant(log)
+    assert plant.states >= 1000
+    assert plant.max_state_deviation == 0.0 and plant.max_force_deviation_n == 0.0, \
+        plant.describe()
+
+
 # --- the runner's rules, with small nodes -------------------------------------------------
 class _Talker(Node):
     """Sends one frame when started; remembers what it hears."""
