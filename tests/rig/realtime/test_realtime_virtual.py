@@ -203,7 +203,9 @@ def test_a_frame_that_finds_the_plant_past_it_still_re_simulates_bit_for_bit(
     counted = json.loads(read_metadata(log)["summary"]["plant_ahead"])
     # ahead unless the wake-up that sent it did not follow the clock (a frame came first)
     assert bus.staled >= len(ahead) == counted >= bus.staled // 2, (len(ahead), bus.staled)
-    assert all(0 < m["ahead_ns"] <= 2 * MS for m in ahead), ahead
+    # about 4 - 2 ms (the plant follows the wall clock SETTLE_NS behind), and never as far
+    # as the SYNC's true send time: the plant never passes the wall clock
+    assert all(0 < m["ahead_ns"] < 4 * MS for m in ahead), [m["ahead_ns"] for m in ahead]
     plant = resimulate_plant(log)
     assert plant.states >= 2000
     assert plant.max_state_deviation == 0.0 and plant.max_force_deviation_n == 0.0, \
