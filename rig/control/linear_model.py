@@ -7,6 +7,7 @@ A = [[0, I], [M0^-1 G, M0^-1 D]] and B = [0; M0^-1 e1].
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -69,9 +70,16 @@ class LinearModel:
         return cls(A=A, B=B, params=p)
 
     def open_loop_eigenvalues(self) -> NDArray[np.complex128]:
-        """Eigenvalues of A, sorted by real part (rad/s)."""
+        """Eigenvalues of A, sorted by real part (rad/s); read-only, computed once (every
+        candidate of a tuning places its poles against them)."""
+        return self._eigenvalues
+
+    @functools.cached_property
+    def _eigenvalues(self) -> NDArray[np.complex128]:
         eig = np.linalg.eigvals(self.A).astype(np.complex128)
-        return eig[np.lexsort((eig.imag, eig.real))]
+        eig = eig[np.lexsort((eig.imag, eig.real))]
+        eig.flags.writeable = False
+        return eig
 
     def controllability_rank(self) -> int:
         n = self.A.shape[0]

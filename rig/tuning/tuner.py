@@ -81,7 +81,14 @@ class TuningResult:
 def controller_for(params: PlantParams, max_force_n: float, zeta: float, wn: float
                    ) -> ControllerConfig:
     """The pole-placement controller (zeta, wn) for this plant, saturated at ``max_force_n``."""
-    return place_gains(LinearModel.upright(params), zeta, wn).controller(max_force_n)
+    return place_gains(upright_model(params), zeta, wn).controller(max_force_n)
+
+
+@functools.lru_cache(maxsize=16)
+def upright_model(params: PlantParams) -> LinearModel:
+    """LinearModel.upright(params), made once per plant (and its eigenvalues with it): every
+    candidate of a tuning places its poles on the same model."""
+    return LinearModel.upright(params)
 
 
 def runner_controller(runner: EpisodeRunner, zeta: float, wn: float) -> ControllerConfig:
