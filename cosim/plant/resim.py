@@ -34,8 +34,8 @@ from cosim.virtual.episode import start_state
 from cosim.virtual.master import VirtualTimeMaster
 from rig.bus.frames import TimedFrame
 from rig.errors import LogFormatError
-from rig.logs.events import PLANT_AHEAD, TOPIC_EVENTS
-from rig.logs.reader import channels, read_frames, read_topic
+from rig.logs.events import PLANT_AHEAD
+from rig.logs.reader import read_events, read_frames, read_topic
 from rig.logs.run_config import read_logged_config
 from rig.logs.writer import TOPIC_STATE
 from rig.plant_params import PlantParams
@@ -99,10 +99,8 @@ def plant_ahead_times(path: PathLike, origin_ns: int) -> dict[int, int]:
     """rx time -> the time the plant acted on it, of each event of the run logged at ``path``
     that found its real-time plant past it (``plant_ahead``), on the plant's clock (log time
     less ``origin_ns``)."""
-    if TOPIC_EVENTS not in channels(path):
-        return {}
     acted: dict[int, int] = {}
-    for t_ns, ev in read_topic(path, TOPIC_EVENTS):
+    for t_ns, ev in read_events(path):
         if ev.get("kind") != PLANT_AHEAD:
             continue
         try:

@@ -39,6 +39,7 @@ from mcap.stream_reader import CRCValidationError, StreamReader, get_chunk_data_
 
 from rig.bus.frames import FOREIGN, Frame, TimedFrame
 from rig.errors import ConfigError, LogFormatError
+from rig.logs.events import TOPIC_EVENTS
 from rig.logs.output_file import whole_or_absent
 from rig.logs.writer import (
     KIND_KEY,
@@ -424,6 +425,13 @@ def read_topic(path: PathLike, topic: str) -> Iterator[tuple[int, dict[str, Any]
     """``(log_time_ns, message)`` of every message on ``topic``, in the order logged."""
     for _, t_ns, msg in read_topics(path, [topic]):
         yield t_ns, msg
+
+
+def read_events(path: PathLike) -> Iterator[tuple[int, dict[str, Any]]]:
+    """``(t_ns, event)`` of the log's ``/events`` (rig.logs.events), in the order logged; none
+    when the run logged no event (the channel is made on the first)."""
+    if TOPIC_EVENTS in channels(path):
+        yield from read_topic(path, TOPIC_EVENTS)
 
 
 def read_topics(

@@ -40,8 +40,8 @@ from rig.bus.frames import Frame, TimedFrame
 from rig.bus.node import PLANT_SIDE_NODES, Node
 from rig.canopen.protocol import CobId
 from rig.errors import ConfigError, LogFormatError
-from rig.logs.events import HANDLED_LATE, NOT_HANDLED, OVERRUN, TOPIC_EVENTS
-from rig.logs.reader import channels, read_frames, read_metadata, read_topic
+from rig.logs.events import HANDLED_LATE, NOT_HANDLED, OVERRUN
+from rig.logs.reader import read_events, read_frames, read_metadata
 from rig.rig_config import ControllerConfig
 
 PathLike = str | os.PathLike[str]
@@ -202,9 +202,7 @@ def runner_order(path: PathLike, node_name: str) -> tuple[
     NodePort.timer_late_ns said then, :data:`LateTimers`)."""
     handled: dict[tuple[int, bool, bytes, int], int | None] = {}
     late: dict[tuple[str, int], int] = {}
-    if TOPIC_EVENTS not in channels(path):
-        return handled, late
-    for t_ns, ev in read_topic(path, TOPIC_EVENTS):
+    for t_ns, ev in read_events(path):
         kind = ev.get("kind")
         if kind == OVERRUN:
             if ev.get("node") == node_name and "late_ns" in ev and "timer" in ev:
