@@ -142,11 +142,18 @@ def test_the_plugin_refuses_what_the_format_cannot_hold(tmp_path: Path) -> None:
         McapReader(f)  # type: ignore[arg-type]
 
 
+def _sigint_default() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_can_logger_cli_writes_a_complete_log(tmp_path: Path) -> None:
     path = tmp_path / "cli.mcap"
     proc = subprocess.Popen(
         [sys.executable, "-m", "can.logger", "-i", "virtual", "-c", "rig-test", "-f", str(path)],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        # Ctrl-C as a terminal gives it: a shell's background job (`./.ci/run &`) starts with
+        # SIGINT ignored, the logger inherits that and never stops (hung 20 s in such a run)
+        preexec_fn=_sigint_default)
     try:
         deadline = time.monotonic() + 20
         while not (path.exists() and path.stat().st_size > 0) and time.monotonic() < deadline:
