@@ -6,9 +6,11 @@ and the best candidate's logged episode).
 
     .venv/bin/python benchmarks/bench_tuning.py [--delay 0.02] [--seed 3] [--no-dask] [--logged]
 
-Baseline: ``tune_on_rig(..., prune=False)`` in this process, every one of the 420 fitness
-episodes (10 s, 3 deg tilt, true delay on the command path) run to its end, one after
-another. Default: what ``dip-rig tune`` does, ``tune_on_rig`` with ``make_executor("auto")``.
+Baseline: ``tune_on_rig(..., prune=False, reuse=False)`` in this process, every one of the
+420 fitness episodes (10 s, 3 deg tilt, true delay on the command path) run to its end, one
+after another. Default: what ``dip-rig tune`` does, ``tune_on_rig`` with
+``make_executor("auto")`` (exact pruning; a repeated candidate answered by its earlier
+episode).
 A row for as many bare plant loops (bench_rig's baseline, one per episode) shows what
 stepping the FMU alone would cost. Every row must find the same best (zeta, wn), the same
 best fitness and the same convergence history as the baseline; the table says whether it
@@ -64,8 +66,10 @@ def main() -> None:
     runner = VirtualEpisodeRunner(
         EpisodeConfig(controller=ControllerConfig(gains=(0.0,) * 6), duration_s=10.0))
 
-    def run(executor: Executor, prune: bool, log_dir: Path | None = None) -> TuningResult:
-        return tune_on_rig(spec, runner, executor=executor, prune=prune, log_dir=log_dir)
+    def run(executor: Executor, prune: bool, log_dir: Path | None = None,
+            reuse: bool = True) -> TuningResult:
+        return tune_on_rig(spec, runner, executor=executor, prune=prune, log_dir=log_dir,
+                           reuse=reuse)
 
     if args.default_only:  # the plain-Python child: the default tuning, as JSON
         executor, release = make_executor("auto")
@@ -75,20 +79,20 @@ def main() -> None:
             release()
         print(json.dumps([res.wall_time_s, res.zeta, res.wn, res.fitness, res.history]))
         return
-    base = run(InlineExecutor(), prune=False)
+    base = run(InlineExecutor(), prune=False, reuse=False)
     results: list[tuple[str, TuningResult]] = []
 
     def add(name: str, make: Callable[[], tuple[Executor, Callable[[], None]]],
             prune: bool = True) -> None:
         executor, release = make()
         try:
-            results.append((name, run(executor, prune)))
+            results.append((name, run(executor, prune, reuse=prune)))
         finally:
             release()
 
-    add("exact pruning, in-process", lambda: (InlineExecutor(), lambda: None))
-    add(f"default: pruning + auto ({usable_cpus()} CPUs)", lambda: make_executor("auto"))
-    add("no pruning, auto executor", lambda: make_executor("auto"), prune=False)
+    add("exact pruning and reuse, in-process", lambda: (InlineExecutor(), lambda: None))
+    add(f"default: pruning, reuse, auto ({usable_cpus()} CPUs)", lambda: make_executor("auto"))
+    add("no pruning or reuse, auto executor", lambda: make_executor("auto"), prune=False)
     if not args.no_dask:
         try:
             from distributed import LocalCluster
@@ -98,7 +102,7 @@ def main() -> None:
             with LocalCluster(n_workers=usable_cpus(), threads_per_worker=1, processes=True,
                               dashboard_address=None) as cluster:
                 address = cluster.scheduler_address.removeprefix("tcp://")
-                add(f"pruning, local Dask cluster ({usable_cpus()} workers)",
+                add(f"pruning, reuse, local Dask cluster ({usable_cpus()} workers)",
                     lambda: make_executor(f"dask://{address}"))
     if compiled.active():
         env = {**os.environ, compiled.PURE_ENV: "1"}
@@ -124,7 +128,7 @@ def main() -> None:
     for name, res in results:
         rows.append((name, res.wall_time_s,
                      f"{base.wall_time_s / res.wall_time_s:5.2f}x faster; "
-                     f"{res.pruned} episodes pruned; same best and history: "
+                     f"{res.pruned} pruned, {res.reused} reused; same best and history: "
                      f"{'yes' if _same(res, base) else 'NO'}"))
     if compiled.active():
         rows.append(("default, plain Python (no compiled build)", wall,

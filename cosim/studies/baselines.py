@@ -48,7 +48,7 @@ class BaselineRun:
     best_fitness: float
     zeta: float | None  # None for LQR
     wn: float | None
-    evaluations: int  # episodes actually run
+    evaluations: int  # fitness evaluations made (the bat may answer a repeat without an episode)
     wall_time_s: float
 
 

@@ -52,6 +52,10 @@ class VirtualEpisodeRunner:
     def duration_s(self) -> float:
         return self.template.duration_s
 
+    @property
+    def deterministic(self) -> bool:
+        return True  # virtual time; the bus jitter, faults and noise seeded by the config
+
     def run(self, controller: ControllerConfig, added_delay_s: float, *,
             log_path: Path | None = None, measure_delay: bool = False,
             ise_bound: float | None = None) -> EpisodeResult:

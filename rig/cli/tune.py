@@ -100,8 +100,10 @@ def _tune(args: argparse.Namespace) -> int:
               f"candidate (zeta = {result.zeta:.4f}, wn = {result.wn:.4f}) still falls "
               f"(fitness {result.fitness:.5g}). No static state feedback survives this delay: "
               "see `dip-rig paper` for the delay margins.")
-    print(f"{result.evaluations} episodes in {result.wall_time_s:.1f} s; convergence: "
-          + " ".join(f"{h:.4g}" for h in result.history))
+    print(f"{result.evaluations} evaluations in {result.wall_time_s:.1f} s: {result.episodes} "
+          f"episodes run ({result.reused} repeated candidates answered by their earlier "
+          f"episode), {result.pruned} stopped once they could not change the result")
+    print("Convergence: " + " ".join(f"{h:.4g}" for h in result.history))
     print(f"Results: {out}")
     print(f"Best candidate's log: {out.with_suffix('.mcap')}" if result.best_episode else "")
     return 0

@@ -59,6 +59,11 @@ class EpisodeRunner(Protocol):
     def duration_s(self) -> float:
         """How long an episode runs unless the pendulum falls first, s."""
 
+    @property
+    def deterministic(self) -> bool:
+        """Whether an episode with the same controller and delay is the same episode every
+        time (virtual time: yes; hardware: no): a tuner may then reuse an earlier one."""
+
     def run(self, controller: ControllerConfig, added_delay_s: float, *,
             log_path: Path | None = None, measure_delay: bool = False,
             ise_bound: float | None = None) -> EpisodeOutcome:

@@ -17,6 +17,10 @@ An episode's running ISE never decreases, and a fall scores at least FALL_PENALT
 running ISE passes a bound below FALL_PENALTY the episode's fitness is sure to end above it:
 the episode stops there and reports min(ISE so far, FALL_PENALTY), marked pruned. The best,
 its fitness, the history and every acceptance are those of the unpruned run.
+
+Reuse (``reuse=True``, the default): on a deterministic runner a candidate that was evaluated
+before (the flights often end on the same corner of the box) is answered by its earlier
+episode, exact or pruned below the bound it now has (rig.tuning.memo); ``reused`` counts them.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ from rig.rig_config import ControllerConfig
 from rig.tuning.bat import BatResult, bat_minimize
 from rig.tuning.episode_runner import EpisodeOutcome, EpisodeRunner
 from rig.tuning.executors import InlineExecutor
+from rig.tuning.memo import Candidate, FitnessMemo, Job
 
 FALL_PENALTY = 1000.0
 INVALID_PENALTY = 3000.0
@@ -68,12 +73,19 @@ class TuningResult:
     wall_time_s: float
     best_episode: dict[str, Any]
     bat: BatResult
-    pruned: int = 0  # fitness episodes stopped early (exact pruning)
+    pruned: int = 0  # evaluations whose episode was stopped early (exact pruning)
+    reused: int = 0  # evaluations answered by an earlier episode of the same candidate
+
+    @property
+    def episodes(self) -> int:
+        """Fitness episodes run (the best candidate's logged one not counted)."""
+        return self.evaluations - self.reused
 
     def summary(self) -> dict[str, Any]:
         return {"found": self.found, "zeta": self.zeta, "wn": self.wn, "fitness": self.fitness,
                 "gains": list(self.gains), "history": list(self.history),
-                "evaluations": self.evaluations, "pruned": self.pruned,
+                "evaluations": self.evaluations, "episodes": self.episodes,
+                "pruned": self.pruned, "reused": self.reused,
                 "wall_time_s": self.wall_time_s,
                 "best_episode": self.best_episode}
 
@@ -127,6 +139,14 @@ def bounded_episode_fitness(runner: EpisodeRunner, added_delay_s: float,
     return fitness_of(result, runner.duration_s), False
 
 
+def _candidate(x: np.ndarray) -> Candidate:
+    return float(x[0]), float(x[1])
+
+
+def _limit(bound: float | None) -> float:
+    return float("inf") if bound is None else bound
+
+
 def fitness_of(result: EpisodeOutcome, duration_s: float) -> float:
     if result.fell:
         return FALL_PENALTY * (2.0 - (result.fall_time_s or 0.0) / duration_s)
@@ -136,35 +156,46 @@ def fitness_of(result: EpisodeOutcome, duration_s: float) -> float:
 def tune_on_rig(spec: TuningSpec, runner: EpisodeRunner, *, executor: Executor | None = None,
                 on_generation: Callable[[int, float, np.ndarray], None] | None = None,
                 best_log: Path | None = None, log_dir: Path | None = None,
-                prune: bool = True) -> TuningResult:
+                prune: bool = True, reuse: bool = True) -> TuningResult:
     """Run the bat algorithm with ``runner``'s episodes as fitness, ``spec.delay_s`` added on
     the command path of each.
 
     ``best_log``: the MCAP log of the best candidate's final episode; ``log_dir``: a log of
     every fitness episode (what the tuning benchmark measures; pruned episodes' logs end
     where they were stopped). ``prune``: stop the episodes that can no longer change the
-    result (module docstring); False runs every episode to its end.
+    result (module docstring); False runs every episode to its end. ``reuse``: a candidate
+    evaluated before is answered by its earlier episode where the runner is deterministic
+    (rig.tuning.memo); False runs an episode for every evaluation.
     """
     executor = executor or InlineExecutor()
-    fitness = functools.partial(episode_fitness, runner, spec.delay_s, log_dir=log_dir)
     bounded = functools.partial(bounded_episode_fitness, runner, spec.delay_s, log_dir=log_dir)
+    # a deterministic runner's repeat of a candidate is its earlier episode (rig.tuning.memo);
+    # with a log of every episode wanted, every one runs
+    memo = FitnessMemo() if reuse and runner.deterministic and log_dir is None else None
 
-    def evaluate_batch(xs: list[np.ndarray]) -> list[float]:
-        return list(executor.map(fitness, [tuple(float(v) for v in x) for x in xs]))
-
-    def evaluate_bounded(xs: list[np.ndarray], limits: list[float]) -> list[tuple[float, bool]]:
-        jobs = [((float(x[0]), float(x[1])), None if limit == float("inf") else limit)
-                for x, limit in zip(xs, limits, strict=True)]
+    def run_jobs(jobs: list[Job]) -> list[tuple[float, bool]]:
+        planned = memo.plan(jobs) if memo is not None else jobs
         # The loosest bounds first (none at all first): those episodes tend to run longest,
         # and a generation waits for its last one, so the short ones are left for its tail
         # (two workers busy 89 % of the wall time instead of 87 %: 3.6-3.8 s against 3.9-4.0
         # s a tuning). Each result goes back to its own candidate: the order changes nothing.
-        order = sorted(range(len(jobs)), key=lambda i: -limits[i])
-        results: list[tuple[float, bool]] = [(0.0, False)] * len(jobs)
-        for i, result in zip(order, executor.map(bounded, [jobs[i] for i in order]),
+        order = sorted(range(len(planned)), key=lambda i: -_limit(planned[i][1]))
+        results: list[tuple[float, bool]] = [(0.0, False)] * len(planned)
+        for i, result in zip(order, executor.map(bounded, [planned[i] for i in order]),
                              strict=True):
             results[i] = result
-        return results
+        if memo is None:
+            return results
+        for (x, _), result in zip(planned, results, strict=True):
+            memo.learn(x, result)
+        return memo.answers(jobs, ran=len(planned))
+
+    def evaluate_batch(xs: list[np.ndarray]) -> list[float]:
+        return [value for value, _ in run_jobs([(_candidate(x), None) for x in xs])]
+
+    def evaluate_bounded(xs: list[np.ndarray], limits: list[float]) -> list[tuple[float, bool]]:
+        return run_jobs([(_candidate(x), None if limit == float("inf") else limit)
+                         for x, limit in zip(xs, limits, strict=True)])
 
     started = time.perf_counter()
     bat = bat_minimize(None, spec.bounds, population=spec.population,
@@ -189,4 +220,5 @@ def tune_on_rig(spec: TuningSpec, runner: EpisodeRunner, *, executor: Executor |
                         gains=controller.gains if controller else (),
                         history=tuple(float(h) for h in bat.history),
                         evaluations=int(bat.evaluations), wall_time_s=wall,
-                        best_episode=best, bat=bat, pruned=len(bat.pruned))
+                        best_episode=best, bat=bat, pruned=len(bat.pruned),
+                        reused=memo.reused if memo is not None else 0)

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import replace
+from typing import Any
 
 import pytest
 
-from cosim.virtual.episode import EpisodeConfig, run_episode
+from cosim.virtual.episode import EpisodeConfig, EpisodeResult, run_episode
 from cosim.virtual.episode_runner import VirtualEpisodeRunner
 from rig.rig_config import ControllerConfig
 from rig.tuning.executors import make_executor
@@ -83,3 +84,43 @@ def test_pruned_tuning_is_the_unpruned_tuning() -> None:
                                                   strict=True)):
         assert xa.tobytes() == xb.tobytes()  # so every acceptance was the same
         assert (fa < fb or fa == fb == FALL_PENALTY) if i in cut else fa == fb
+
+
+class _CountedRunner:
+    """The rig's runner, its episodes counted, saying it is deterministic or not."""
+
+    def __init__(self, inner: VirtualEpisodeRunner, deterministic: bool) -> None:
+        self.inner, self.deterministic, self.runs = inner, deterministic, 0
+        self.params, self.max_force_n = inner.params, inner.max_force_n
+        self.duration_s = inner.duration_s
+
+    def run(self, *args: Any, **kwargs: Any) -> EpisodeResult:
+        self.runs += 1
+        return self.inner.run(*args, **kwargs)
+
+
+def test_a_repeated_candidate_is_answered_by_its_earlier_episode() -> None:
+    spec = replace(SMALL, population=10, generations=4, seed=1)  # 5 repeats, one needs a rerun
+    every = _CountedRunner(RUNNER, deterministic=True)
+    plain = tune_on_rig(spec, every, reuse=False)
+    assert every.runs == plain.evaluations + 1 and plain.reused == 0  # + the best's episode
+    once = _CountedRunner(RUNNER, deterministic=True)
+    reusing = tune_on_rig(spec, once)
+    repeats = len(reusing.bat.evaluated) - len({x.tobytes() for x, _ in reusing.bat.evaluated})
+    # (an earlier pruned answer does not do for a looser bound: that repeat runs again)
+    assert 0 < reusing.reused < repeats
+    assert once.runs == reusing.episodes + 1 == reusing.evaluations - reusing.reused + 1
+    assert (reusing.zeta, reusing.wn, reusing.fitness, reusing.history, reusing.gains) == \
+        (plain.zeta, plain.wn, plain.fitness, plain.history, plain.gains)
+    cut = set(reusing.bat.pruned) | set(plain.bat.pruned)
+    for i, ((xa, fa), (xb, fb)) in enumerate(zip(reusing.bat.evaluated, plain.bat.evaluated,
+                                                  strict=True)):
+        assert xa.tobytes() == xb.tobytes()
+        assert i in cut or fa == fb
+
+
+def test_a_runner_that_is_not_deterministic_runs_every_evaluation() -> None:
+    spec = replace(SMALL, population=8, generations=4)
+    hardware_like = _CountedRunner(RUNNER, deterministic=False)
+    result = tune_on_rig(spec, hardware_like)
+    assert result.reused == 0 and hardware_like.runs == result.evaluations + 1
