@@ -25,14 +25,15 @@ import json
 import math
 import os
 import struct
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any, NamedTuple
+from typing import IO, Any, Final, NamedTuple
 
 import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, McapError, RecordLengthLimitExceeded
+from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader, get_chunk_data_stream
@@ -107,6 +108,23 @@ _RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
 _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 
 
+class _IndexSkippingReader(StreamReader):
+    """mcap's StreamReader, except that a message index is skipped, not parsed: the index after
+    each chunk (per channel, a time and offset per message) is for readers that seek, and a
+    pass in file order never needs it; parsed (two stream reads an entry) it was a third of
+    reading a logged episode's frames back (0.05 of 0.17 s)."""
+
+    def _read_record(self, opcode: int, length: int) -> Any:
+        if opcode == Opcode.MESSAGE_INDEX:
+            if len(self._stream.read(length)) < length:  # (read: into the section's CRC)
+                raise EndOfFile()  # cut short, as the parser would have found
+            return _SKIPPED_INDEX  # yielded: the pass knows where each record ends
+        return super()._read_record(opcode, length)
+
+
+_SKIPPED_INDEX: Final = object()
+
+
 class _Scan:
     """One pass over a log in file order, on mcap's :class:`StreamReader`, yielding channels,
     messages and metadata.
@@ -151,7 +169,7 @@ class _Scan:
             yield from self._records(f)
 
     def _stream(self, f: IO[bytes], *, at_start: bool) -> Iterator[Any]:
-        reader = StreamReader(f, skip_magic=not at_start, emit_chunks=True,
+        reader = _IndexSkippingReader(f, skip_magic=not at_start, emit_chunks=True,
                               validate_crcs=at_start and not self.salvage,
                               record_size_limit=max(self.size, 1))
         return iter(reader.records)
@@ -397,13 +415,29 @@ def _frame_dicts(path: PathLike) -> Iterator[dict[str, Any]]:
     for ev in scan:
         if isinstance(ev, _Message):
             if ev.channel_id == frames_id:
-                d = _decode(scan, json.loads, ev, TOPIC_FRAMES)
+                d = _decode(scan, _json_object, ev, TOPIC_FRAMES)
                 if not isinstance(d, dict):
                     raise LogFormatError(f"{scan.path}: frame {ev.sequence} is not an object")
                 yield d
         elif isinstance(ev, ChannelInfo) and ev.topic == TOPIC_FRAMES:
             frames_id = ev.channel_id
     _require_frames(scan)
+
+
+#: json's own C scanner: what json.loads runs, without its per-call work (the encoding of
+#: bytes guessed, whitespace matched by regex), 0.8x the time of a log's frames
+_SCAN_JSON: Final[Callable[[str, int], tuple[Any, int]]] = \
+    json.JSONDecoder().scan_once  # type: ignore[attr-defined]  # (set in its __init__)
+
+
+def _json_object(data: bytes) -> Any:
+    """``json.loads(data)`` for UTF-8 ``data``, the same value and the same errors."""
+    text = data.decode()
+    try:
+        value, end = _SCAN_JSON(text, 0)
+    except StopIteration:  # no value at 0 (maybe whitespace first): json.loads says
+        return json.loads(text)
+    return value if end == len(text) else json.loads(text)
 
 
 def read_frames(path: PathLike) -> Iterator[TimedFrame]:

@@ -674,3 +674,39 @@ def test_a_chunk_whose_records_do_not_fit_it_is_corrupt(tmp_path: Path, damage: 
     with pytest.raises(LogFormatError, match="corrupt") as err:
         _read_all(bad)
     assert cause in str(err.value)
+
+
+def _frames_log(path: Path, payloads: list[bytes]) -> Path:
+    w = McapFileWriter(path, profile="dip-rig")
+    channel = w.register_channel(TOPIC_FRAMES, "json", 0, {})
+    for i, data in enumerate(payloads):
+        w.add_message(channel, i + 1, i + 1, data)
+    w.finish()
+    return path
+
+
+_FRAME_FIELDS = {"header": {"stamp": {"sec": 0, "nsec": 5}, "frame_id": ""}, "id": 0x181,
+                 "is_rtr": False, "is_extended": False, "is_error": False, "sender": "drive",
+                 "dlc": 2, "data": [7, 1, 0, 0, 0, 0, 0, 0], "tx_ns": 4, "rx_ns": 5}
+
+
+@pytest.mark.parametrize("dump", [
+    lambda d: json.dumps(d, separators=(",", ":")),  # as the rig writes them
+    lambda d: json.dumps(d, indent=2),  # another writer's layout
+    lambda d: " \n" + json.dumps(dict(reversed(d.items()))) + "\t\n",  # whitespace around
+])
+def test_frames_read_back_whatever_the_json_layout(tmp_path: Path, dump: Any) -> None:
+    path = _frames_log(tmp_path / "layout.mcap", [dump(_FRAME_FIELDS).encode()] * 3)
+    expected = TimedFrame(Frame(0x181, b"\x07\x01"), 4, 5, "drive")
+    assert list(mcap_read.read_frames(path)) == [expected] * 3
+
+
+@pytest.mark.parametrize("payload", [
+    b"", b"   ", b"{", b"{}{}", b'{"id": 1} x', b"[1, 2]", b"\xff{}", b'{"id": NaN',
+])
+def test_a_frame_that_is_no_json_object_raises_log_format_error(tmp_path: Path,
+                                                               payload: bytes) -> None:
+    good = json.dumps(_FRAME_FIELDS).encode()
+    path = _frames_log(tmp_path / "bad.mcap", [good, payload, good])
+    with pytest.raises(LogFormatError, match=r"message 2|frame 2"):
+        list(mcap_read.read_frames(path))
