@@ -79,7 +79,8 @@ def mirrored_pendulum_poles(model: LinearModel) -> list[complex]:
 def place_gains(model: LinearModel, zeta: float, wn: float) -> Gains:
     """Pole placement from the paper's damping factor and natural frequency (rad/s)."""
     poles = np.array(dominant_pair(zeta, wn) + mirrored_pendulum_poles(model))
-    if np.unique(np.round(poles, 9)).size < poles.size:
+    # a set, not np.unique: that imports numpy.ma on first use (11-37 ms in every process)
+    if len(set(np.round(poles, 9).tolist())) < poles.size:
         raise ConfigError(f"zeta={zeta}, wn={wn} puts the dominant pair on a pendulum pole")
     K = place_single_input(model.A, model.B, poles)
     closed_loop = np.linalg.eigvals(model.A - model.B @ K).astype(np.complex128)

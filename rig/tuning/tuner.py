@@ -21,6 +21,12 @@ its fitness, the history and every acceptance are those of the unpruned run.
 Reuse (``reuse=True``, the default): on a deterministic runner a candidate that was evaluated
 before (the flights often end on the same corner of the box) is answered by its earlier
 episode, exact or pruned below the bound it now has (rig.tuning.memo); ``reused`` counts them.
+
+The best candidate's episode (logged, its loop delay measured: what the tuning reports) waits
+for the last generation to know the best. On a local process pool and a deterministic runner
+it runs during the last generation instead, for the best so far, beside that generation's
+(short, mostly pruned) episodes; it is kept when the last generation leaves the best where it
+was, and run again for the new best otherwise (``final_run_early`` says which).
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ from __future__ import annotations
 import functools
 import time
 from collections.abc import Callable
-from concurrent.futures import Executor
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -75,6 +81,7 @@ class TuningResult:
     bat: BatResult
     pruned: int = 0  # evaluations whose episode was stopped early (exact pruning)
     reused: int = 0  # evaluations answered by an earlier episode of the same candidate
+    final_run_early: bool = False  # best_episode ran during the last generation (module doc)
 
     @property
     def episodes(self) -> int:
@@ -86,6 +93,7 @@ class TuningResult:
                 "gains": list(self.gains), "history": list(self.history),
                 "evaluations": self.evaluations, "episodes": self.episodes,
                 "pruned": self.pruned, "reused": self.reused,
+                "final_run_early": self.final_run_early,
                 "wall_time_s": self.wall_time_s,
                 "best_episode": self.best_episode}
 
@@ -139,6 +147,17 @@ def bounded_episode_fitness(runner: EpisodeRunner, added_delay_s: float,
     return fitness_of(result, runner.duration_s), False
 
 
+def final_episode(runner: EpisodeRunner, added_delay_s: float, x: Candidate,
+                  log_path: Path | None) -> EpisodeOutcome | None:
+    """The episode a tuning reports for its best candidate ``x``: logged to ``log_path``
+    (when given), its loop delay measured; None when x's gains cannot be placed."""
+    try:
+        controller = runner_controller(runner, x[0], x[1])
+    except ConfigError:
+        return None
+    return runner.run(controller, added_delay_s, log_path=log_path, measure_delay=True)
+
+
 def _candidate(x: np.ndarray) -> Candidate:
     return float(x[0]), float(x[1])
 
@@ -173,7 +192,25 @@ def tune_on_rig(spec: TuningSpec, runner: EpisodeRunner, *, executor: Executor |
     # with a log of every episode wanted, every one runs
     memo = FitnessMemo() if reuse and runner.deterministic and log_dir is None else None
 
+    # the best candidate's episode, run early on a local pool (module docstring): the best
+    # after each generation, what ran for which candidate, and the batches so far
+    early = isinstance(executor, ProcessPoolExecutor) and runner.deterministic
+    best_so_far: list[Candidate] = []
+    ahead: list[tuple[Candidate, Future[EpisodeOutcome | None]]] = []
+    batches = 0
+
+    def generation_done(t: int, best_f: float, best_x: np.ndarray) -> None:
+        best_so_far[:] = [_candidate(best_x)]
+        if on_generation is not None:
+            on_generation(t, best_f, best_x)
+
     def run_jobs(jobs: list[Job]) -> list[tuple[float, bool]]:
+        nonlocal batches
+        if early and batches == spec.generations and best_so_far:  # the last generation's
+            # first in the queue: the longest job, beside the generation's short ones
+            ahead.append((best_so_far[0], executor.submit(
+                final_episode, runner, spec.delay_s, best_so_far[0], best_log)))
+        batches += 1
         planned = memo.plan(jobs) if memo is not None else jobs
         # The loosest bounds first (none at all first): those episodes tend to run longest,
         # and a generation waits for its last one, so the short ones are left for its tail
@@ -198,27 +235,49 @@ def tune_on_rig(spec: TuningSpec, runner: EpisodeRunner, *, executor: Executor |
                          for x, limit in zip(xs, limits, strict=True)])
 
     started = time.perf_counter()
-    bat = bat_minimize(None, spec.bounds, population=spec.population,
-                       generations=spec.generations, loudness=spec.loudness,
-                       pulse_rate=spec.pulse_rate, seed=spec.seed,
-                       evaluate_batch=None if prune else evaluate_batch,
-                       evaluate_bounded=evaluate_bounded if prune else None,
-                       on_generation=on_generation)
+    try:
+        bat = bat_minimize(None, spec.bounds, population=spec.population,
+                           generations=spec.generations, loudness=spec.loudness,
+                           pulse_rate=spec.pulse_rate, seed=spec.seed,
+                           evaluate_batch=None if prune else evaluate_batch,
+                           evaluate_bounded=evaluate_bounded if prune else None,
+                           on_generation=generation_done)
+    except BaseException:  # no best: an early episode's log would name one
+        for _, future in ahead:
+            if not future.cancel():
+                wait([future])
+                if best_log is not None:
+                    best_log.unlink(missing_ok=True)
+        raise
     wall = time.perf_counter() - started
     zeta, wn = float(bat.best_x[0]), float(bat.best_x[1])
+    episode, kept = _final_ran_early(ahead, (zeta, wn))
+    if not kept:  # for the best as the last generation left it (over any early one's log)
+        episode = final_episode(runner, spec.delay_s, (zeta, wn), best_log)
     try:
         controller: ControllerConfig | None = runner_controller(runner, zeta, wn)
     except ConfigError:
         controller = None
-    best: dict[str, Any] = {}
-    found = False
-    if controller is not None:
-        episode = runner.run(controller, spec.delay_s, log_path=best_log, measure_delay=True)
-        best = episode.as_dict()
-        found = not episode.fell
+    best: dict[str, Any] = episode.as_dict() if episode is not None else {}
+    found = episode is not None and not episode.fell
     return TuningResult(found=found, zeta=zeta, wn=wn, fitness=float(bat.best_fitness),
                         gains=controller.gains if controller else (),
                         history=tuple(float(h) for h in bat.history),
                         evaluations=int(bat.evaluations), wall_time_s=wall,
                         best_episode=best, bat=bat, pruned=len(bat.pruned),
-                        reused=memo.reused if memo is not None else 0)
+                        reused=memo.reused if memo is not None else 0,
+                        final_run_early=kept)
+
+
+def _final_ran_early(ahead: list[tuple[Candidate, Future[EpisodeOutcome | None]]],
+                     best: Candidate) -> tuple[EpisodeOutcome | None, bool]:
+    """The early final episode's outcome and whether it was for ``best``. Waits for it
+    either way: its log is best_log, which a run for another best writes again."""
+    if not ahead:
+        return None, False
+    x, future = ahead[0]
+    try:
+        outcome = future.result()
+    except Exception:  # run again where it can be seen (the same error, if it is for best)
+        return None, False
+    return outcome, x == best

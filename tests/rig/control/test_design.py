@@ -80,3 +80,15 @@ def test_bad_placements_are_config_errors() -> None:
         place_single_input(model.A, np.hstack([model.B, model.B]), poles)
     with pytest.raises(ConfigError, match="not controllable"):
         place_single_input(model.A, np.zeros((6, 1)), poles)
+
+
+def test_a_dominant_pair_on_a_pendulum_pole_is_refused() -> None:
+    # zeta = 1 puts the pair at -wn (and 1e-6 beyond): wn at a mirrored pole's speed is a
+    # double pole that a single input cannot place; 1e-11 away still is (poles compared to 9
+    # decimals), 1e-6 away is not
+    model = LinearModel.upright()
+    speed = -mirrored_pendulum_poles(model)[0].real
+    for wn in (speed, speed + 1e-11):
+        with pytest.raises(ConfigError, match="on a pendulum pole"):
+            place_gains(model, 1.0, wn)
+    assert place_gains(model, 1.0, speed + 1e-6).K.shape == (1, 6)

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import pytest
 
 from cosim.virtual.episode import EpisodeConfig, EpisodeResult, run_episode
 from cosim.virtual.episode_runner import VirtualEpisodeRunner
+from rig.logs.reader import read_frames
 from rig.rig_config import ControllerConfig
 from rig.tuning.executors import make_executor
 from rig.tuning.tuner import FALL_PENALTY, TuningSpec, controller_for, tune_on_rig
@@ -124,3 +126,48 @@ def test_a_runner_that_is_not_deterministic_runs_every_evaluation() -> None:
     hardware_like = _CountedRunner(RUNNER, deterministic=False)
     result = tune_on_rig(spec, hardware_like)
     assert result.reused == 0 and hardware_like.runs == result.evaluations + 1
+
+
+def _without_times(episode: dict[str, Any]) -> dict[str, Any]:
+    return {**episode, "wall_time_s": None, "real_time_factor": None, "log_path": None}
+
+
+@pytest.mark.parametrize(("seed", "early"), [(7, True), (0, False)],
+                         ids=["best-kept", "best-moved"])
+def test_on_a_pool_the_best_episode_runs_during_the_last_generation(
+        seed: int, early: bool, tmp_path: Path) -> None:
+    # seed 7: the last generation leaves the best where it was, seed 0 moves it (its early
+    # episode, for the best before, is run again for the new one)
+    spec = replace(SMALL, population=4, generations=2, seed=seed)
+    runner = VirtualEpisodeRunner(replace(TEMPLATE, duration_s=1.5))
+    inline = tune_on_rig(spec, runner, best_log=tmp_path / "inline.mcap")
+    executor, release = make_executor("process:2")
+    try:
+        pooled = tune_on_rig(spec, runner, executor=executor, best_log=tmp_path / "pool.mcap")
+    finally:
+        release()
+    assert not inline.final_run_early and pooled.final_run_early is early
+    assert (pooled.zeta, pooled.wn, pooled.fitness, pooled.history) == \
+        (inline.zeta, inline.wn, inline.fitness, inline.history)
+    assert pooled.best_episode["log_path"] == str(tmp_path / "pool.mcap")
+    assert _without_times(pooled.best_episode) == _without_times(inline.best_episode)
+    frames = [list(read_frames(tmp_path / f"{name}.mcap")) for name in ("inline", "pool")]
+    assert len(frames[0]) > 1000 and frames[0] == frames[1]  # the best's log, every frame
+
+
+def test_a_tuning_stopped_in_its_last_generation_leaves_no_best_log(tmp_path: Path) -> None:
+    spec = replace(SMALL, population=4, generations=2, seed=7)
+    runner = VirtualEpisodeRunner(replace(TEMPLATE, duration_s=1.5))
+
+    def interrupt(t: int, best: float, x: Any) -> None:
+        if t == spec.generations:  # the early episode of the best is under way or done
+            raise KeyboardInterrupt
+
+    executor, release = make_executor("process:2")
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            tune_on_rig(spec, runner, executor=executor, on_generation=interrupt,
+                        best_log=tmp_path / "best.mcap")
+    finally:
+        release()
+    assert not (tmp_path / "best.mcap").exists()
