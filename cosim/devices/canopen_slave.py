@@ -31,7 +31,7 @@ from canopen.objectdictionary import ObjectDictionary, ODVariable, import_od
 from canopen.sdo import SdoAbortedError, SdoServer
 from mypy_extensions import mypyc_attr
 
-from rig.bus.frames import Frame
+from rig.bus.frames import Frame, new_frame
 from rig.bus.node import Node, NodePort
 from rig.canopen.protocol import SDO_RX_BASE, SDO_TX_BASE, NmtState
 from rig.errors import FrameLengthError, ProtocolError
@@ -39,10 +39,6 @@ from rig.errors import FrameLengthError, ProtocolError
 Key = tuple[int, int]
 LiveRead = Callable[[], int]
 WriteHook = Callable[[int], None]  # the decoded value; raise SdoAbortedError to refuse
-
-#: ``_new_frame(Frame, (can_id, data, False, False))`` is ``Frame(can_id, data)`` without the
-#: named tuple's Python-level ``__new__`` (the hot path's one frame per TPDO).
-_new_frame: Final = tuple.__new__
 
 PDO_INVALID: Final = 1 << 31
 _COB_ID_MASK: Final = 0x7FF  # 11-bit identifiers only (bit 29 = extended is refused)
@@ -442,7 +438,7 @@ class CanOpenSlave(Node):
                     data = pack(reads[0](), reads[1]())
                 else:
                     data = pack(*[read() for read in reads])
-                send(_new_frame(Frame, (cob_id, data, False, False)))
+                send(new_frame(Frame, (cob_id, data, False, False)))
 
     def rpdo_synchronous(self, cob_id: int) -> bool:
         """Whether the RPDO on ``cob_id`` applies at the next SYNC (types 0..240)."""

@@ -9,7 +9,6 @@ arrives and quantized to whole counts as the real sensor would be.
 from __future__ import annotations
 
 import random
-from collections import Counter
 from typing import Final, Protocol
 
 from mypy_extensions import mypyc_attr
@@ -169,7 +168,7 @@ class SimulatedDrive(_CanOpenDevice):
         self._sync_watch = Watchdog(rig.sync_timeout_periods * period)
         self._limited = False  # the last target torque was cut at 0x6072
         #: RPDO1 payloads the drive applied (checked against what the controller sent).
-        self.applied: Counter[bytes] = Counter()
+        self.applied: dict[bytes, int] = {}  # counted, a dict as ControllerNode.sent
         self.safe_stops: list[dict[str, object]] = []
         self._x_inc = self._dx_inc = 0  # cart position, velocity (increments) at the last SYNC
         self._scaling = s  # with 0x6072 / 0x6076 as written
@@ -218,7 +217,7 @@ class SimulatedDrive(_CanOpenDevice):
             if self.receive_rpdo(cid, frame.data):
                 self.commands += 1
                 applied = self.applied
-                applied[frame.data] = applied.get(frame.data, 0) + 1  # as ControllerNode.sent
+                applied[frame.data] = applied.get(frame.data, 0) + 1
                 self._rpdo_watch.seen(now_ns)
         elif cid == _CONTROLLER_HB:
             decode_heartbeat_state(frame.data)  # a corrupted one is refused, not "alive"

@@ -161,7 +161,10 @@ class Plant:
             fn.restype = ctypes.c_int
         self._handle = fmu.component
         self._vr_force = (ctypes.c_uint * 1)(BY_NAME["F"].vr)
-        self._force = (ctypes.c_double * 1)()
+        self._force = (ctypes.c_double * 1)()  # setReal's buffer
+        # the force the FMU holds (NaN: not known), a plain float: the fast calls take the
+        # force as an argument, and a ctypes item set was 1 % of an episode
+        self._sent_force = math.nan
         self._vr_state = (ctypes.c_uint * 6)(*[BY_NAME[n].vr for n in OUTPUT_NAMES])
         self._state = (ctypes.c_double * 6)()
         #: step_grid's answers: six states (STATE_FIELDS order) per step, read with
@@ -237,7 +240,7 @@ class Plant:
         finally:
             self._started = True
         self._time_ns = 0
-        self._force[0] = math.nan  # the reset FMU holds its start value: send the first force
+        self._sent_force = math.nan  # the reset FMU holds its start value: send the first force
         self._read_state()
 
     def step(self, force_n: float, dt_ns: int | None = None) -> None:
@@ -249,6 +252,7 @@ class Plant:
         if self._fmu is None:  # closed: the library's calls would crash the process
             raise self._closed()
         self._force[0] = force_n
+        self._sent_force = force_n
         h = self._handle
         t_s = self._time_ns * 1e-9
         if dt_ns is None:
@@ -279,7 +283,7 @@ class Plant:
         if self._step_fast is not None:
             self._step_both(force_n, dt_ns)
             return
-        if force_n != self._force[0] or force_n == 0.0:  # 0.0: -0.0 is sent as given
+        if force_n != self._sent_force or force_n == 0.0:  # 0.0: -0.0 is sent as given
             self._send_force(force_n)
         t_s = self._time_ns * 1e-9
         if self.fmi_version == 2:
@@ -302,13 +306,13 @@ class Plant:
             t_s = self._time_ns * 1e-9
             s = self._state
             if fast(self._handle, t_s, dt_ns * 1e-9, force_n, self._state_at) > 1:
-                self._force[0] = math.nan
+                self._sent_force = math.nan
                 self._stale = True
                 raise PlantError(f"doStep failed at t={t_s:.6f} s: {'; '.join(self._messages)}")
-            self._force[0] = force_n
+            self._sent_force = force_n
             self._time_ns += dt_ns
             return (s[0], s[1], s[2], s[3], s[4], s[5])
-        if force_n != self._force[0] or force_n == 0.0:
+        if force_n != self._sent_force or force_n == 0.0:
             self._send_force(force_n)
         h, t_s = self._handle, self._time_ns * 1e-9
         if self.fmi_version == 2:
@@ -350,14 +354,14 @@ class Plant:
             return n, None
         time_ns = self._time_ns
         states_at, limits_at = self._grid_at
-        done = grid(self._handle, time_ns, first_ns, self.step_ns, n, force_n, states_at,
-                    limits_at, self._state_at)
+        done: int = grid(self._handle, time_ns, first_ns, self.step_ns, n, force_n, states_at,
+                         limits_at, self._state_at)  # typed: the arithmetic below is native
         self._time_ns = time_ns + (first_ns + (done - 1) * self.step_ns if done else 0)
         if done == n:
-            self._force[0] = force_n
+            self._sent_force = force_n
             self._stale = False
             return n, None
-        self._force[0] = math.nan  # as _step_both after a refusal
+        self._sent_force = math.nan  # as _step_both after a refusal
         self._stale = True
         return done, PlantError(f"doStep failed at t={self._time_ns * 1e-9:.6f} s: "
                                 f"{'; '.join(self._messages)}")
@@ -368,21 +372,22 @@ class Plant:
         t_s = self._time_ns * 1e-9
         status = self._step_fast(self._handle, t_s, dt_ns * 1e-9, force_n, self._state_at)
         if status > 1:
-            self._force[0] = math.nan  # unknown: the FMI path sends the next one whatever
+            self._sent_force = math.nan  # unknown: the FMI path sends the next one whatever
             self._stale = True
             raise PlantError(f"doStep failed at t={t_s:.6f} s: {'; '.join(self._messages)}")
-        self._force[0] = force_n
+        self._sent_force = force_n
         self._time_ns += dt_ns
         self._stale = False
 
     def _send_force(self, force_n: float) -> None:
         self._force[0] = force_n
+        self._sent_force = force_n
         if self.fmi_version == 2:
             status = self._set_real(self._handle, self._vr_force, 1, self._force)
         else:
             status = self._set_real(self._handle, self._vr_force, 1, self._force, 1)
         if status > 1:
-            self._force[0] = math.nan  # unknown: send the next one whatever it is
+            self._sent_force = math.nan  # unknown: send the next one whatever it is
             raise PlantError(f"setting the force failed: {'; '.join(self._messages)}")
 
     def _read_state(self) -> None:

@@ -7,7 +7,7 @@ real-time buses and the log plugins share one mapping.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, Final, NamedTuple
 
 if TYPE_CHECKING:
     import can
@@ -41,6 +41,11 @@ class Frame(NamedTuple):
         """The frame a python-can message carries (its timestamp is dropped)."""
         return cls(msg.arbitration_id, bytes(msg.data), msg.is_extended_id, msg.is_remote_frame)
 
+
+#: ``new_frame(Frame, (can_id, data, is_extended, is_remote))`` is ``Frame(...)`` without the
+#: named tuple's Python-level ``__new__`` (an interpreted call per frame in the compiled hot
+#: path), for a caller that has all four fields.
+new_frame: Final = tuple.__new__
 
 #: The ``sender`` of a frame this process did not send (the other side's, a real drive's, a
 #: stranger's): its queueing time is not known, so it is logged with ``tx_ns == rx_ns``.

@@ -13,12 +13,11 @@ keeps doing so; a drive in *Fault* is reset only with ``ControllerConfig.reenabl
 
 from __future__ import annotations
 
-from collections import Counter
 from typing import Final
 
 from mypy_extensions import mypyc_attr
 
-from rig.bus.frames import Frame
+from rig.bus.frames import Frame, new_frame
 from rig.bus.node import Node
 from rig.canopen.cia402 import (
     STATUSWORD_PATTERNS,
@@ -86,8 +85,9 @@ class ControllerNode(Node):
         self.commands = 0
         self.saturated = 0
         self.supervisor = ControllerSupervisor(rig, reenable=controller.reenable)
-        #: RPDO1 payloads sent (the drive's applied ones are checked against them).
-        self.sent: Counter[bytes] = Counter()
+        #: RPDO1 payloads sent, counted (the drive's applied ones are checked against them);
+        #: a dict: a Counter's item assignment costs a Python-level call when compiled
+        self.sent: dict[bytes, int] = {}
         self.emcy_received: dict[str, int] = {}
 
     def start(self, now_ns: int) -> None:
@@ -171,8 +171,8 @@ class ControllerNode(Node):
         self.commands += 1
         data = encode_rpdo1(controlword, torque_permille)
         sent = self.sent
-        sent[data] = sent.get(data, 0) + 1  # not +=: Counter's __missing__ is Python
-        self.port.send(Frame(_DRIVE_RPDO1, data))
+        sent[data] = sent.get(data, 0) + 1
+        self.port.send(new_frame(Frame, (_DRIVE_RPDO1, data, False, False)))
 
     @property
     def cycles(self) -> int:

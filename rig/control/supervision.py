@@ -81,12 +81,13 @@ class ControllerSupervisor:
         return True
 
 
-def forged_commands(applied: Counter[bytes], sent: Counter[bytes]) -> int:
-    """RPDO1 payloads the drive applied beyond those the controller sent (0 unless forged)."""
-    return sum((applied - sent).values())
+def forged_commands(applied: Mapping[bytes, int], sent: Mapping[bytes, int]) -> int:
+    """RPDO1 payloads the drive applied beyond those the controller sent (0 unless forged),
+    from the count of each payload on either side."""
+    return sum(max(n - sent.get(data, 0), 0) for data, n in applied.items())
 
 
-def payloads_text(payloads: Counter[bytes]) -> str:
+def payloads_text(payloads: Mapping[bytes, int]) -> str:
     """RPDO1 payload counts as JSON (``{hex: count}``), for a side's log in a run of two
     processes: neither side alone knows both what was sent and what was applied."""
     return json.dumps({data.hex(): n for data, n in sorted(payloads.items())},
@@ -98,8 +99,8 @@ def payloads_from_text(text: str) -> Counter[bytes]:
     return Counter({bytes.fromhex(data): int(n) for data, n in json.loads(text).items()})
 
 
-def safety_report(summaries: Mapping[str, Mapping[str, object]], applied: Counter[bytes],
-                  sent: Counter[bytes], faults: Mapping[str, object] | None = None
+def safety_report(summaries: Mapping[str, Mapping[str, object]], applied: Mapping[bytes, int],
+                  sent: Mapping[bytes, int], faults: Mapping[str, object] | None = None
                   ) -> dict[str, object]:
     """What went wrong in a run and how the rig answered, from the nodes' summaries.
 

@@ -4,7 +4,14 @@ configured periods give."""
 
 from __future__ import annotations
 
-from rig.control.supervision import ControllerSupervisor
+from collections import Counter
+
+from rig.control.supervision import (
+    ControllerSupervisor,
+    forged_commands,
+    payloads_from_text,
+    payloads_text,
+)
 from rig.rig_config import RigConfig
 
 P = 5_000_000  # the default control period
@@ -54,3 +61,14 @@ def test_the_watch_re_arms_after_feedback_returns() -> None:
 def test_nothing_is_owed_before_the_first_set() -> None:
     sup = ControllerSupervisor(RIG)
     assert _ticks(sup, [k * P for k in range(20)]) == []
+
+
+def test_forged_commands_are_the_payloads_applied_beyond_those_sent() -> None:
+    # a payload applied more often than sent, one never sent, one sent but lost (not negative)
+    applied = {b"\x0f\x00\x10\x00": 5, b"\x0f\x00\x99\x00": 2, b"\x0f\x00\x00\x00": 1}
+    sent = {b"\x0f\x00\x10\x00": 3, b"\x0f\x00\x00\x00": 4}
+    assert forged_commands(applied, sent) == 2 + 2 == sum((Counter(applied) - Counter(sent))
+                                                           .values())
+    assert forged_commands(sent, sent) == 0 and forged_commands({}, sent) == 0
+    # what a side of a two-process run logs reads back as the counts it wrote
+    assert payloads_from_text(payloads_text(applied)) == applied
