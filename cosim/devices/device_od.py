@@ -69,7 +69,7 @@ def _refuse(code: int = ABORT_VALUE_RANGE) -> SdoAbortedError:
 def wire_drive(drive: Any) -> None:
     """Connect the drive to its dictionary: live objects, honoured writes, TPDO sources."""
     od, rig = drive.od, drive.rig
-    to_inc, to_inc_s = drive._to_inc, drive._to_inc_s
+    raw = drive._raw  # position and velocity: 0x6072 / 0x6076 do not change them
 
     def state_now() -> tuple[float, float]:
         x, _, _, dx, _, _ = drive.plant.plant_state()
@@ -78,8 +78,8 @@ def wire_drive(drive: Any) -> None:
     od.live |= {
         (0x6041, 0): lambda: drive.power.statusword,
         (0x6061, 0): lambda: od.get(0x6060, 0),
-        (0x6064, 0): lambda: to_inc(state_now()[0]),
-        (0x606C, 0): lambda: to_inc_s(state_now()[1]),
+        (0x6064, 0): lambda: raw.cart_position_to_increments(state_now()[0]),
+        (0x606C, 0): lambda: raw.cart_velocity_to_increments(state_now()[1]),
         (0x6077, 0): lambda: drive._torque,
         (0x603F, 0): lambda: drive.power.error_code,
         (0x1001, 0): lambda: drive.power.error_register,
@@ -104,7 +104,7 @@ def wire_drive(drive: Any) -> None:
         except ConfigError as exc:
             raise _refuse() from exc
         drive._scaling = s
-        drive._saturate, drive._to_force = s.saturate_torque_permille, s.torque_permille_to_force
+        drive._raw = s.raw
 
     def consumer(value: int) -> None:
         node, ms = (value >> 16) & 0xFF, value & 0xFFFF
@@ -156,7 +156,7 @@ def wire_drive(drive: Any) -> None:
 def wire_encoder(encoder: Any) -> None:
     """Connect an encoder to its dictionary: live position and speed, TPDO sources."""
     od = encoder.od
-    counts, counts_s = encoder._counts, encoder._counts_s
+    raw = encoder._raw
 
     def sample_now() -> tuple[int, int]:
         _, th1, th2, _, w1, w2 = encoder.plant.plant_state()
@@ -164,7 +164,7 @@ def wire_encoder(encoder: Any) -> None:
             angle, rate = (th2 - th1, w2 - w1) if encoder._relative else (th2, w2)
         else:
             angle, rate = th1, w1
-        return counts(angle), counts_s(rate)
+        return raw.angle_to_counts(angle), raw.angular_velocity_to_counts(rate)
 
     od.live |= {(0x6004, 0): lambda: sample_now()[0], (0x6030, 1): lambda: sample_now()[1]}
     encoder.pdo_sources |= {(0x6004, 0): partial(attrgetter("_position_counts"), encoder),

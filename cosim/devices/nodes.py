@@ -29,6 +29,7 @@ from rig.canopen.protocol import (
     NmtCommand,
     NmtState,
     NodeId,
+    RawScale,
     decode_heartbeat_state,
     decode_nmt,
     encode_emcy,
@@ -155,8 +156,7 @@ class SimulatedDrive(_CanOpenDevice):
         self.power = PowerStateMachine()
         self.power.initialise()
         s = rig.scaling
-        self._to_inc, self._to_inc_s = s.cart_position_to_increments, s.cart_velocity_to_increments
-        self._saturate, self._to_force = s.saturate_torque_permille, s.torque_permille_to_force
+        self._raw: RawScale = s.raw  # the conversions, native calls (with 0x6072 / 0x6076)
         self._torque = 0  # torque actual, per mille
         self._latched: int | None = None  # target waiting for the next SYNC (apply_at_sync)
         self.commands = 0
@@ -207,7 +207,9 @@ class SimulatedDrive(_CanOpenDevice):
                 self._latched = None
             x, _, _, dx, _, _ = self.plant.plant_state()
             self.power.internal_limit_active = self._limited or self.plant.at_limit()
-            self._x_inc, self._dx_inc = self._to_inc(x), self._to_inc_s(dx)
+            raw = self._raw
+            self._x_inc = raw.cart_position_to_increments(x)
+            self._dx_inc = raw.cart_velocity_to_increments(dx)
             self.send_tpdos()  # 0x1A00/0x1A01 mappings: statusword, position; velocity, torque
         elif cid == _RPDO1:
             if self.nmt_state != NmtState.OPERATIONAL:  # CiA 301: no PDOs outside Operational
@@ -250,13 +252,13 @@ class SimulatedDrive(_CanOpenDevice):
 
     def _apply(self, target_permille: int) -> None:
         if self.power.torque_enabled and self.cst_selected:
-            torque = self._saturate(target_permille)
+            torque = self._raw.saturate_torque_permille(target_permille)
             self._limited = torque != target_permille
         else:
             torque = 0
         if torque != self._torque:
             self._torque = torque
-            self.plant.set_force(self._to_force(torque))
+            self.plant.set_force(self._raw.torque_permille_to_force(torque))
 
     def on_timer(self, tag: str, now_ns: int) -> None:
         if tag != "watchdog":
@@ -322,7 +324,7 @@ class SimulatedEncoder(_CanOpenDevice):
         self._upper = upper
         self._relative = upper and rig.upper_encoder == "relative"
         s = rig.scaling
-        self._counts, self._counts_s = s.angle_to_counts, s.angular_velocity_to_counts
+        self._raw: RawScale = s.raw  # the conversions, native calls
         self._noise = sim.encoder_noise_counts if sim is not None else 0.0
         # one stream per node, derived from the run's seed: reproducible and independent
         self._rng = random.Random(f"{rig.seed}:{self.name}")
@@ -346,7 +348,9 @@ class SimulatedEncoder(_CanOpenDevice):
         if self._noise:
             angle += self._rng.gauss(0.0, self._noise) / self.rig.scaling.angle_counts_per_rev \
                 * 6.283185307179586
-        self._position_counts, self._speed_counts = self._counts(angle), self._counts_s(rate)
+        raw = self._raw
+        self._position_counts = raw.angle_to_counts(angle)
+        self._speed_counts = raw.angular_velocity_to_counts(rate)
         self.send_tpdos()  # 0x1A00 mapping: position value 0x6004, speed 0x6030.1
 
     def summary(self) -> dict[str, object]:

@@ -358,6 +358,49 @@ def _to_raw(value: float, lo: int, hi: int, what: str) -> int:
         raise ProtocolError(f"{what}: cannot encode {value!r}") from exc
 
 
+class RawScale:
+    """The conversions between SI values and the bus's raw integers, with a Scaling's factors
+    (``Scaling.raw``; the rules live here, Scaling's methods call these). A native class when
+    compiled: the devices and the controller convert every sample with direct calls (through
+    the plain Scaling each was a call by Python's protocol: 3 % of an episode)."""
+
+    def __init__(self, counts_per_rad: float, inc_per_m: float, permille_per_n: float,
+                 torque_limit: int) -> None:
+        self.counts_per_rad = counts_per_rad  # link encoder counts per rad
+        self.inc_per_m = inc_per_m  # motor increments per m of cart travel
+        self.permille_per_n = permille_per_n  # torque per mille per N of cart force
+        self.torque_limit = torque_limit  # |target torque| limit, per mille (0x6072, INT16)
+
+    def angle_to_counts(self, angle_rad: float) -> int:
+        return _to_raw(angle_rad * self.counts_per_rad, _I32_MIN, _I32_MAX, "angle")
+
+    def counts_to_angle(self, counts: int) -> float:
+        return counts / self.counts_per_rad
+
+    def angular_velocity_to_counts(self, omega_rad_s: float) -> int:
+        return _to_raw(omega_rad_s * self.counts_per_rad, _I32_MIN, _I32_MAX, "speed")
+
+    def cart_position_to_increments(self, position_m: float) -> int:
+        return _to_raw(position_m * self.inc_per_m, _I32_MIN, _I32_MAX, "cart position")
+
+    def increments_to_cart(self, increments: int) -> float:
+        return increments / self.inc_per_m
+
+    def cart_velocity_to_increments(self, velocity_m_s: float) -> int:
+        return _to_raw(velocity_m_s * self.inc_per_m, _I32_MIN, _I32_MAX, "cart velocity")
+
+    def force_to_torque_permille(self, force_n: float) -> int:
+        lim = self.torque_limit
+        return _to_raw(force_n * self.permille_per_n, -lim, lim, "force")
+
+    def torque_permille_to_force(self, torque_permille: int) -> float:
+        return torque_permille / self.permille_per_n
+
+    def saturate_torque_permille(self, torque_permille: int) -> int:
+        lim = self.torque_limit
+        return lim if torque_permille > lim else -lim if torque_permille < -lim else torque_permille
+
+
 # Compiled (rig.compiled), a plain class still: its checks must raise ConfigError for values of
 # the wrong type (a native class refuses them with a TypeError first), and it pickles.
 @mypyc_attr(native_class=False)
@@ -385,7 +428,7 @@ class Scaling:
     rated_torque_nm: float = 1.0
     max_torque_permille: int = 2000
 
-    # Derived factors, computed once so each conversion is one multiply.
+    # Derived factors, computed once so each conversion is one multiply (RawScale's).
     _counts_per_rad: float = field(init=False, repr=False, compare=False)
     _inc_per_m: float = field(init=False, repr=False, compare=False)
     _permille_per_n: float = field(init=False, repr=False, compare=False)
@@ -428,6 +471,14 @@ class Scaling:
         object.__setattr__(self, "_torque_limit", min(mt, _I16_MAX))
 
     @property
+    def raw(self) -> RawScale:
+        """The conversions with these factors, a new native object (a caller converting
+        every sample keeps one; the methods below make one per call, as plain-class calls
+        are not hot). Not a field: the logs' JSON of a Scaling stays as it was."""
+        return RawScale(self._counts_per_rad, self._inc_per_m, self._permille_per_n,
+                        self._torque_limit)
+
+    @property
     def rated_torque_mnm(self) -> int:
         """Object 0x6076 motor rated torque as the drive stores it, mN m."""
         return round(self.rated_torque_nm * 1000)
@@ -458,19 +509,19 @@ class Scaling:
 
     def angle_to_counts(self, angle_rad: float) -> int:
         """Link angle (rad, 0 = upright) -> encoder position value (counts), saturated."""
-        return _to_raw(angle_rad * self._counts_per_rad, _I32_MIN, _I32_MAX, "angle")
+        return self.raw.angle_to_counts(angle_rad)
 
     def counts_to_angle(self, counts: int) -> float:
         """Encoder position value (counts) -> link angle (rad)."""
-        return counts / self._counts_per_rad
+        return self.raw.counts_to_angle(counts)
 
     def angular_velocity_to_counts(self, omega_rad_s: float) -> int:
         """Link angular velocity (rad/s) -> encoder speed value (counts/s), saturated."""
-        return _to_raw(omega_rad_s * self._counts_per_rad, _I32_MIN, _I32_MAX, "speed")
+        return self.raw.angular_velocity_to_counts(omega_rad_s)
 
     def counts_to_angular_velocity(self, counts_s: int) -> float:
         """Encoder speed value (counts/s) -> link angular velocity (rad/s)."""
-        return counts_s / self._counts_per_rad
+        return self.raw.counts_to_angle(counts_s)  # the same factor
 
     @property
     def feedback_factors(self) -> tuple[float, float]:
@@ -481,35 +532,33 @@ class Scaling:
 
     def cart_position_to_increments(self, position_m: float) -> int:
         """Cart position (m) -> drive position actual value 0x6064 (increments), saturated."""
-        return _to_raw(position_m * self._inc_per_m, _I32_MIN, _I32_MAX, "cart position")
+        return self.raw.cart_position_to_increments(position_m)
 
     def increments_to_cart_position(self, increments: int) -> float:
         """Drive position actual value 0x6064 (increments) -> cart position (m)."""
-        return increments / self._inc_per_m
+        return self.raw.increments_to_cart(increments)
 
     def cart_velocity_to_increments(self, velocity_m_s: float) -> int:
         """Cart velocity (m/s) -> drive velocity actual value 0x606C (increments/s), saturated."""
-        return _to_raw(velocity_m_s * self._inc_per_m, _I32_MIN, _I32_MAX, "cart velocity")
+        return self.raw.cart_velocity_to_increments(velocity_m_s)
 
     def increments_to_cart_velocity(self, increments_s: int) -> float:
         """Drive velocity actual value 0x606C (increments/s) -> cart velocity (m/s)."""
-        return increments_s / self._inc_per_m
+        return self.raw.increments_to_cart(increments_s)  # the same factor
 
     # Torque: per mille of rated torque, INTEGER16, limited by 0x6072.
 
     def force_to_torque_permille(self, force_n: float) -> int:
         """Cart force (N) -> torque (per mille of rated), saturated at +-max torque 0x6072."""
-        lim = self._torque_limit
-        return _to_raw(force_n * self._permille_per_n, -lim, lim, "force")
+        return self.raw.force_to_torque_permille(force_n)
 
     def torque_permille_to_force(self, torque_permille: int) -> float:
         """Torque (per mille of rated) -> cart force (N), unsaturated: what the value means."""
-        return torque_permille / self._permille_per_n
+        return self.raw.torque_permille_to_force(torque_permille)
 
     def saturate_torque_permille(self, torque_permille: int) -> int:
         """A received target torque 0x6071 (per mille) limited to +-max torque 0x6072."""
-        lim = self._torque_limit
-        return lim if torque_permille > lim else -lim if torque_permille < -lim else torque_permille
+        return self.raw.saturate_torque_permille(torque_permille)
 
 
 def _is_int(value: object) -> bool:

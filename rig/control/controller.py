@@ -31,6 +31,7 @@ from rig.canopen.protocol import (
     EmcyCode,
     NmtCommand,
     NmtState,
+    RawScale,
     Scaling,
     decode_drive_tpdo1,
     decode_drive_tpdo2,
@@ -73,7 +74,7 @@ class ControllerNode(Node):
         self.rig = rig
         self.config = controller
         s: Scaling = rig.scaling
-        self._to_torque = s.force_to_torque_permille
+        self._scale: RawScale = s.raw  # the torque conversion, a native call
         # rig.feedback_state's arithmetic, with its factors read once (feedback_in_si)
         self._counts_per_rad, self._inc_per_m = s.feedback_factors
         self._relative_upper = rig.upper_encoder == "relative"
@@ -218,7 +219,7 @@ class ControllerNode(Node):
         elif force > limit or force < -limit:
             force = limit if force > 0 else -limit
             self.saturated += 1
-        self._send_command(self._controlword, self._to_torque(force))
+        self._send_command(self._controlword, self._scale.force_to_torque_permille(force))
         port = self.port
         if port.recording():
             values = {name: x[i] for i, name in enumerate(STATE_NAMES)}  # not zip(): a call

@@ -84,7 +84,7 @@ def test_remote_node_reads_and_writes_over_sdo(rig: Rig) -> None:
     assert node.sdo[0x6076].raw == 1000
     node.sdo[0x6072].raw = 1500  # honoured: the drive saturates there now
     assert node.sdo[0x6072].raw == 1500
-    assert rig.drive._saturate(3000) == 1500
+    assert rig.drive._raw.saturate_torque_permille(3000) == 1500
     with pytest.raises(canopen.SdoAbortedError) as err:
         node.sdo[0x6041].raw = 1  # read-only
     assert err.value.code == 0x06010002
