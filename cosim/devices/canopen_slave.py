@@ -349,8 +349,9 @@ class CanOpenSlave(Node):
     """A node with an object dictionary: SDO server, PDOs from the mapping, NMT resets.
 
     Subclasses set ``node_id`` and ``eds_path``, fill ``od.live`` / ``od.hooks`` and
-    ``pdo_sources`` (what a TPDO sends: the values sampled at SYNC), call :meth:`send_tpdos`
-    at SYNC and :meth:`receive_rpdo` with an RPDO's data, and route SDO requests
+    ``sampled`` (what a TPDO sends of the values sampled at SYNC: each object's index in
+    ``samples``, which they fill before they call :meth:`send_tpdos` at SYNC), call it then,
+    and :meth:`receive_rpdo` with an RPDO's data, and route SDO requests
     (``sdo.rx_cob_id``) to :meth:`on_sdo`.
 
     ``heartbeat_period_ns`` follows 0x1017 (0: no heartbeat); it stays the configured
@@ -364,12 +365,16 @@ class CanOpenSlave(Node):
         super().__init__()
         self.od = SlaveDictionary(self.eds_path, self.node_id, defaults)
         self.sdo = SdoEndpoint(self.od)
-        self.pdo_sources: dict[Key, LiveRead] = {}
+        self.sampled: dict[Key, int] = {}
+        self.samples: list[int] = []
         self._configured_hb_ns = heartbeat_period_ns
         self.heartbeat_period_ns = heartbeat_period_ns
         self.nmt_state = NmtState.PRE_OPERATIONAL  # kept by the subclass's NMT handling
         self._syncs = 0
-        self._tpdo_plan: list[tuple[int, int, Callable[..., bytes], tuple[LiveRead, ...]]] = []
+        # per valid TPDO: COB-ID, every n-th SYNC, pack, a read of each mapped object, and
+        # its index in samples (-1: not sampled, read it)
+        self._tpdo_plan: list[tuple[int, int, Callable[..., bytes], tuple[LiveRead, ...],
+                                    tuple[int, ...]]] = []
         self._rpdos: dict[int, Pdo] = {}
         #: Called after an NMT reset restored the dictionary (True: reset node).
         self.on_dictionary_reset: Callable[[bool], None] | None = None
@@ -417,25 +422,31 @@ class CanOpenSlave(Node):
         for pdo in read_pdos(od, 0x1800):
             if not pdo.valid:
                 continue
-            reads = tuple(self.pdo_sources.get(key) or od.live.get(key) or self._stored(key)
-                          for key in pdo.codec.keys)
+            slots = tuple(self.sampled.get(key, -1) for key in pdo.codec.keys)
+            reads = tuple(self._sample(slot) if slot >= 0 else
+                          od.live.get(key) or self._stored(key)
+                          for key, slot in zip(pdo.codec.keys, slots, strict=True))
             every = pdo.transmission_type or 1  # 0 (acyclic synchronous): with every SYNC
-            plan.append((pdo.cob_id, every, pdo.codec.codec.pack, reads))
+            plan.append((pdo.cob_id, every, pdo.codec.codec.pack, reads, slots))
         self._tpdo_plan = plan
         self._rpdos = {pdo.cob_id: pdo for pdo in read_pdos(od, 0x1400) if pdo.valid}
 
     def _stored(self, key: Key) -> LiveRead:
         return lambda: self.od.get(*key)
 
+    def _sample(self, slot: int) -> LiveRead:
+        return lambda: self.samples[slot]
+
     def send_tpdos(self) -> None:
         """A SYNC arrived in Operational: send each valid TPDO whose transmission type says
         so (1..240: every n-th SYNC)."""
         self._syncs += 1
-        send, syncs = self.port.send, self._syncs
-        for cob_id, every, pack, reads in self._tpdo_plan:
+        send, syncs, samples = self.port.send, self._syncs, self.samples
+        for cob_id, every, pack, reads, slots in self._tpdo_plan:
             if every == 1 or syncs % every == 0:
-                if len(reads) == 2:  # the rig's mappings: two objects each
-                    data = pack(reads[0](), reads[1]())
+                # the rig's mappings: two sampled objects each, read from the list directly
+                if len(slots) == 2 and slots[0] >= 0 and slots[1] >= 0:
+                    data = pack(samples[slots[0]], samples[slots[1]])
                 else:
                     data = pack(*[read() for read in reads])
                 send(new_frame(Frame, (cob_id, data, False, False)))

@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import dataclasses
 from fractions import Fraction
-from functools import partial
-from operator import attrgetter
 from typing import Any
 
 from canopen.sdo import SdoAbortedError
@@ -83,14 +81,6 @@ def wire_drive(drive: Any) -> None:
         (0x6077, 0): lambda: drive._torque,
         (0x603F, 0): lambda: drive.power.error_code,
         (0x1001, 0): lambda: drive.power.error_register,
-    }
-    # TPDO sources read what the drive sampled at SYNC: attribute getters (all C), not
-    # lambdas, since every SYNC reads each one (a Python call apiece: 4 % of an episode)
-    drive.pdo_sources |= {
-        (0x6041, 0): partial(attrgetter("power.statusword"), drive),
-        (0x6064, 0): partial(attrgetter("_x_inc"), drive),
-        (0x606C, 0): partial(attrgetter("_dx_inc"), drive),
-        (0x6077, 0): partial(attrgetter("_torque"), drive),
     }
 
     def mode(value: int) -> None:
@@ -167,6 +157,4 @@ def wire_encoder(encoder: Any) -> None:
         return raw.angle_to_counts(angle), raw.angular_velocity_to_counts(rate)
 
     od.live |= {(0x6004, 0): lambda: sample_now()[0], (0x6030, 1): lambda: sample_now()[1]}
-    encoder.pdo_sources |= {(0x6004, 0): partial(attrgetter("_position_counts"), encoder),
-                            (0x6030, 1): partial(attrgetter("_speed_counts"), encoder)}
     encoder._rebuild_pdos()

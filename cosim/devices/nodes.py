@@ -170,7 +170,10 @@ class SimulatedDrive(_CanOpenDevice):
         #: RPDO1 payloads the drive applied (checked against what the controller sent).
         self.applied: dict[bytes, int] = {}  # counted, a dict as ControllerNode.sent
         self.safe_stops: list[dict[str, object]] = []
-        self._x_inc = self._dx_inc = 0  # cart position, velocity (increments) at the last SYNC
+        # what the TPDOs send, sampled at SYNC: statusword, cart position and velocity
+        # (increments, /s), torque actual (per mille)
+        self.sampled = {(0x6041, 0): 0, (0x6064, 0): 1, (0x606C, 0): 2, (0x6077, 0): 3}
+        self.samples = [0, 0, 0, 0]
         self._scaling = s  # with 0x6072 / 0x6076 as written
         self.cst_selected = True  # 0x6060 = 10
         self._hb_watched = True  # 0x1016.1 non-zero
@@ -207,9 +210,11 @@ class SimulatedDrive(_CanOpenDevice):
                 self._latched = None
             x, _, _, dx, _, _ = self.plant.plant_state()
             self.power.internal_limit_active = self._limited or self.plant.at_limit()
-            raw = self._raw
-            self._x_inc = raw.cart_position_to_increments(x)
-            self._dx_inc = raw.cart_velocity_to_increments(dx)
+            raw, samples = self._raw, self.samples
+            samples[0] = self.power.statusword
+            samples[1] = raw.cart_position_to_increments(x)
+            samples[2] = raw.cart_velocity_to_increments(dx)
+            samples[3] = self._torque
             self.send_tpdos()  # 0x1A00/0x1A01 mappings: statusword, position; velocity, torque
         elif cid == _RPDO1:
             if self.nmt_state != NmtState.OPERATIONAL:  # CiA 301: no PDOs outside Operational
@@ -328,7 +333,9 @@ class SimulatedEncoder(_CanOpenDevice):
         self._noise = sim.encoder_noise_counts if sim is not None else 0.0
         # one stream per node, derived from the run's seed: reproducible and independent
         self._rng = random.Random(f"{rig.seed}:{self.name}")
-        self._position_counts = self._speed_counts = 0  # sampled at the last SYNC
+        # what the TPDO sends, sampled at SYNC: position (counts), speed (counts/s)
+        self.sampled = {(0x6004, 0): 0, (0x6030, 1): 1}
+        self.samples = [0, 0]
         device_od.wire_encoder(self)
 
     def on_frame(self, frame: Frame, now_ns: int) -> None:
@@ -348,9 +355,9 @@ class SimulatedEncoder(_CanOpenDevice):
         if self._noise:
             angle += self._rng.gauss(0.0, self._noise) / self.rig.scaling.angle_counts_per_rev \
                 * 6.283185307179586
-        raw = self._raw
-        self._position_counts = raw.angle_to_counts(angle)
-        self._speed_counts = raw.angular_velocity_to_counts(rate)
+        raw, samples = self._raw, self.samples
+        samples[0] = raw.angle_to_counts(angle)
+        samples[1] = raw.angular_velocity_to_counts(rate)
         self.send_tpdos()  # 0x1A00 mapping: position value 0x6004, speed 0x6030.1
 
     def summary(self) -> dict[str, object]:

@@ -15,7 +15,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from rig.bus.frames import Frame
-from rig.bus.node import Node, frame_key
+from rig.bus.node import Node, deliver_frame, frame_key
 
 
 class Delivery:
@@ -60,4 +60,4 @@ class Delivery:
         ``rx_ns``: for a caller that looked them up already."""
         for node in receivers:
             if node.name != sender:
-                node.deliver(frame, rx_ns)
+                deliver_frame(node, frame, rx_ns)

@@ -127,14 +127,9 @@ class Node:
         """Called once at the start of the run."""
 
     def deliver(self, frame: Frame, now_ns: int) -> None:
-        """What the runners call for each accepted frame; subclasses override ``on_frame``."""
-        if frame.is_remote and frame_key(frame) not in self.remote_ok:
-            self.reject(frame, "remote frame", now_ns)
-            return
-        try:
-            self.on_frame(frame, now_ns)
-        except ProtocolError as exc:
-            self.reject(frame, exc.reason, now_ns, exc)
+        """Hand over an accepted frame (:func:`deliver_frame`); subclasses override
+        ``on_frame``."""
+        deliver_frame(self, frame, now_ns)
 
     def on_frame(self, frame: Frame, now_ns: int) -> None:
         """A frame with a key in ``accepts`` arrived. Raise ProtocolError to refuse it."""
@@ -162,6 +157,23 @@ class Node:
     def summary(self) -> dict[str, object]:
         """Counters worth reporting after the run (by default the frames refused)."""
         return {"rejected": dict(self.rejected)}
+
+
+def deliver_frame(node: Node, frame: Frame, now_ns: int) -> None:
+    """What the runners do with each frame ``node`` accepts: a remote frame it does not
+    answer is refused, any other goes to ``on_frame`` (of the node an :class:`Interposed`
+    runs), and a ProtocolError from there refuses it. A function, not only the method:
+    compiled, a call of it is direct (a method of Node, which plain-Python classes extend,
+    is called through Python's protocol: one call fewer per frame and receiver)."""
+    while isinstance(node, Interposed):
+        node = node.inner
+    if frame.is_remote and frame_key(frame) not in node.remote_ok:
+        node.reject(frame, "remote frame", now_ns)
+        return
+    try:
+        node.on_frame(frame, now_ns)
+    except ProtocolError as exc:
+        node.reject(frame, exc.reason, now_ns, exc)
 
 
 def _class_value(cls: type, attr: str, kind: type) -> Any:
@@ -226,9 +238,6 @@ class Interposed(Node):
 
     def start(self, now_ns: int) -> None:
         self.inner.start(now_ns)
-
-    def deliver(self, frame: Frame, now_ns: int) -> None:
-        self.inner.deliver(frame, now_ns)
 
     def on_timer(self, tag: str, now_ns: int) -> None:
         self.inner.on_timer(tag, now_ns)
