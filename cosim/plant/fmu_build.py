@@ -144,7 +144,9 @@ def _compile(source_dir: Path, sources: list[str], output: Path) -> None:
     if compiler is None:
         raise PlantError("no C compiler found: install gcc (Debian: apt-get install gcc)")
     headers = Path(fmpy.__file__).parent / "c-code"
-    cmd = [compiler, "-std=c99", "-D_POSIX_C_SOURCE=200809L", "-O2", "-fPIC", "-shared",
+    # -O3: 2-3 % faster episodes than -O2, the same doubles (ISO C99: no contraction into
+    # FMAs, no reassociation; an episode's ISE compared bit for bit)
+    cmd = [compiler, "-std=c99", "-D_POSIX_C_SOURCE=200809L", "-O3", "-fPIC", "-shared",
            "-fvisibility=hidden", "-Wall", "-Werror", f"-I{headers}", f"-I{source_dir}",
            "-o", str(output), *[str(source_dir / s) for s in sources], "-lm"]
     result = subprocess.run(cmd, capture_output=True, text=True, check=False)

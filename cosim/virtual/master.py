@@ -55,19 +55,21 @@ class RunStats:
 class _Port:
     """One node's NodePort onto the master."""
 
-    __slots__ = ("_bus", "_master", "_name", "_node", "_queue")
+    __slots__ = ("_bus", "_master", "_name", "_on_timer", "_queue")
 
     def __init__(self, master: VirtualTimeMaster, node: Node) -> None:
-        self._master, self._node, self._name = master, node, node.name
+        self._master, self._name = master, node.name
         # the master's own bus and queue: compiled, direct calls (a bound method stored
         # here, or schedule's *args, went through Python's call protocol every frame)
         self._bus, self._queue = master.bus, master._queue
+        # what a timer event calls, bound once (not a new bound method per timer armed)
+        self._on_timer = node.on_timer
 
     def send(self, frame: Frame) -> None:
         self._bus.submit(frame, self._name, self._master.now)
 
     def arm_timer(self, at_ns: int, tag: str) -> None:
-        self._queue.push(at_ns, self._node.on_timer, (tag, at_ns))
+        self._queue.push(at_ns, self._on_timer, (tag, at_ns))
 
     def now_ns(self) -> int:
         return self._master.now
