@@ -13,6 +13,7 @@ timestamps, so the same sources and compiler give the same checksum.
 from __future__ import annotations
 
 import hashlib
+import html
 import os
 import re
 import shutil
@@ -22,7 +23,6 @@ import zipfile
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Literal
-from xml.sax.saxutils import quoteattr
 
 import fmpy
 
@@ -270,6 +270,13 @@ typedef enum {{
 
 # --- model descriptions ---------------------------------------------------------------------
 
+def _attr(text: str) -> str:
+    """``text`` as a double-quoted XML attribute value (html.escape: xml.sax.saxutils'
+    quoteattr imports urllib.request, http.client and ssl with it, 20 ms of every process
+    that loads the FMU)."""
+    return f'"{html.escape(text, quote=True)}"'
+
+
 def _unit_definitions() -> str:
     rows = []
     for name, exps in _UNITS.items():
@@ -279,7 +286,7 @@ def _unit_definitions() -> str:
 
 
 def _log_categories() -> str:
-    rows = "".join(f"\n    <Category name=\"{c.name}\" description={quoteattr(c.description)}/>"
+    rows = "".join(f"\n    <Category name=\"{c.name}\" description={_attr(c.description)}/>"
                    for c in LOG_CATEGORIES)
     return f"  <LogCategories>{rows}\n  </LogCategories>\n"
 
@@ -291,7 +298,7 @@ def _variability(v: Variable) -> str:
 
 
 def _common_attrs(v: Variable) -> str:
-    attrs = (f'name="{v.name}" valueReference="{v.vr}" description={quoteattr(v.description)} '
+    attrs = (f'name="{v.name}" valueReference="{v.vr}" description={_attr(v.description)} '
              f'causality="{v.causality}" variability="{_variability(v)}"')
     return attrs + ' initial="exact"' if v.causality == "parameter" else attrs
 
