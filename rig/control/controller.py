@@ -74,9 +74,9 @@ class ControllerNode(Node):
         self.rig = rig
         self.config = controller
         s: Scaling = rig.scaling
-        self._scale: RawScale = s.raw  # the torque conversion, a native call
-        # rig.feedback_state's arithmetic, with its factors read once (feedback_in_si)
-        self._counts_per_rad, self._inc_per_m = s.feedback_factors
+        # the conversions, native calls; its factors feed rig.feedback_state's arithmetic
+        # (feedback_in_si)
+        self._scale: RawScale = s.raw
         self._relative_upper = rig.upper_encoder == "relative"
         self._k = tuple(float(g) for g in controller.gains)
         self._raw = [0, 0, 0, 0, 0, 0, 0]  # statusword, pos, vel, th1, w1, th2, w2 (raw)
@@ -182,8 +182,8 @@ class ControllerNode(Node):
 
     def state_estimate(self) -> tuple[float, float, float, float, float, float]:
         """[x, theta1, theta2, dx, dtheta1, dtheta2] from the last raw feedback (SI units)."""
-        r = self._raw
-        return feedback_in_si(self._counts_per_rad, self._inc_per_m, self._relative_upper,
+        r, scale = self._raw, self._scale
+        return feedback_in_si(scale.counts_per_rad, scale.inc_per_m, self._relative_upper,
                               r[1], r[2], r[3], r[4], r[5], r[6])
 
     def _command(self) -> None:

@@ -99,5 +99,5 @@ class PredictorControllerNode(ControllerNode):
         self._in_flight[0] = self._applied_force(force_n)
 
     def _applied_force(self, force_n: float) -> float:
-        s = self.rig.scaling
-        return s.torque_permille_to_force(s.force_to_torque_permille(force_n))
+        scale = self._scale  # the controller's conversions (rig.canopen.protocol.RawScale)
+        return scale.torque_permille_to_force(scale.force_to_torque_permille(force_n))

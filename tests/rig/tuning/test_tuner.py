@@ -102,7 +102,9 @@ class _CountedRunner:
 
 
 def test_a_repeated_candidate_is_answered_by_its_earlier_episode() -> None:
-    spec = replace(SMALL, population=10, generations=4, seed=1)  # 5 repeats, one needs a rerun
+    # seed 1: 5 repeated candidates; one of them has only a pruned earlier answer, below the
+    # looser bound it has now, so its episode runs again (not every repeat is reused)
+    spec = replace(SMALL, population=10, generations=4, seed=1)
     every = _CountedRunner(RUNNER, deterministic=True)
     plain = tune_on_rig(spec, every, reuse=False)
     assert every.runs == plain.evaluations + 1 and plain.reused == 0  # + the best's episode
