@@ -1,6 +1,6 @@
 """The rig in real time on a real SocketCAN vcan, with the delays made by kernel netem.
 
-Two 10 s runs, each judged as it came: one in one process with 10 ms on the command
+Two 10 s runs, each judged as it came: one in one process with 5 ms on the command
 and on the feedback path (``simulate --realtime --one-process``: every frame still crosses the
 kernel, and the one slow CPU of User-Mode Linux is not split between two processes), for holding
 the pendulum, its ISE against virtual time and the control period's jitter; one as two processes
@@ -45,22 +45,33 @@ from rig.rig_config import RigConfig
 pytestmark = [pytest.mark.vcan, pytest.mark.realtime]
 
 DELAY_S = 0.010
+#: The one-process run's netem delay on each path. LQR's delay margin is 31 ms of total loop
+#: delay (rig.control.delay_margin): 10 ms on each path left about 10 ms of it to the guest's
+#: stalls, and a host that keeps stalling the guest costs such a loop its margin
+#: (benchmarks/bench_host_stalls.py, the host's CPUs taken 10 ms in every 50 ms: 10 / 10 ms
+#: held at up to 1.80x the ISE of virtual time, 5 / 5 ms at 1.000-1.009x). This run judges
+#: timekeeping and agreement with virtual time, not the margin (cosim.studies.delay_limits).
+BOTH_PATHS_DELAY_S = 0.005
 COMMAND_ID = 0x201
 REPO = Path(__file__).resolve().parents[2]
-# Control-period (SYNC) jitter p99 of the one-process run. Measured in UML: 0.7-1.2 ms on a
+# Control-period (SYNC) jitter p99 of the one-process run. Measured in UML: 0.1-1.4 ms on a
 # quiet host, 0.8-1.5 ms with two CPU-bound processes on the host's two CPUs.
 MAX_JITTER_P99_S = 0.0025
 # The one-process run's ISE against the virtual-time episode with the same delays: measured
-# 1.000-1.001x (0.1630 vs 0.1629); a run that kept time badly but held scores higher.
+# 0.998-1.003x in 24 runs; a run that kept time badly but held scores higher.
 MAX_ISE_RATIO = 1.5
 
 
-#: Supervision of these runs: 10 control periods (50 ms). User-Mode Linux's guest now and then
-#: wakes a process 10-40 ms late (their overrun events say "woke late": the system's, not
-#: the loop's); at the default 2-3 periods such a stall stops the drive safely, as it should
-#: (tests/vcan/test_faults_vcan.py judges those reactions). These runs judge holding, timing
-#: and the logs, so their supervision rides out the guest's stalls.
-SUPERVISION_PERIODS = 10
+#: Supervision of these runs: 20 control periods (100 ms). User-Mode Linux's guest now and then
+#: stops for 10-50 ms (overrun events "woke late", or "busy" when it stopped while working:
+#: the host did not run it); at the default 2-3 periods such a stall stops the drive safely, as
+#: it should (tests/vcan/test_faults_vcan.py judges those reactions). At 10 periods a 50 ms
+#: stall still did: the drive's RPDO1 watch saw 10.7 periods without a command, quick-stopped
+#: and the pendulum fell (1 of 24 one-process runs; this run's CI failures, whose logs are
+#: gone, fell in their first 2-3 s after stalls too). These runs judge holding, timing and
+#: the logs, so their supervision rides out the guest's stalls: in virtual time, one 30-80 ms
+#: silence of the controller is held at 20 periods; at 10, 40 ms and more end in a fall.
+SUPERVISION_PERIODS = 20
 _WIDE = {"feedback_timeout_periods": SUPERVISION_PERIODS,
          "rpdo_timeout_periods": SUPERVISION_PERIODS, "sync_timeout_periods": SUPERVISION_PERIODS}
 _WIDE_ARGV = [a for flag in ("--feedback-timeout", "--rpdo-timeout", "--sync-timeout")
@@ -106,22 +117,23 @@ class OneProcessRun:
 
 @pytest.fixture(scope="module")
 def both_delayed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[OneProcessRun]:
-    """10 ms on both paths, both sides in one process (its own: it asks for SCHED_FIFO)."""
+    """5 ms on both paths, both sides in one process (its own: it asks for SCHED_FIFO)."""
     _needs_vcan()
     channel = f"vop{os.getpid() % 100_000}"
-    assert main(["vcan", "up", "--channel", channel, "--delay", str(DELAY_S),
-                 "--feedback-delay", str(DELAY_S)]) == 0
+    delay = str(BOTH_PATHS_DELAY_S)
+    assert main(["vcan", "up", "--channel", channel, "--delay", delay,
+                 "--feedback-delay", delay]) == 0
     try:
         log = tmp_path_factory.mktemp("one-process") / "run.mcap"
         done = subprocess.run(
             [sys.executable, "-m", "rig.cli", "simulate", "--realtime", "--one-process",
-             "--channel", channel, "--delay", str(DELAY_S), "--feedback-delay", str(DELAY_S),
+             "--channel", channel, "--delay", delay, "--feedback-delay", delay,
              "--lqr", "--duration", "10", "--json", "--out", str(log), *_WIDE_ARGV],
             cwd=REPO, capture_output=True, text=True, timeout=300, check=False)
         assert done.returncode == 0, done.stderr
         cfg = EpisodeConfig(controller=CONTROLLER, duration_s=10.0,
-                            rig=RigConfig(**_WIDE).with_delay(command_s=DELAY_S,
-                                                              feedback_s=DELAY_S))
+                            rig=RigConfig(**_WIDE).with_delay(command_s=BOTH_PATHS_DELAY_S,
+                                                              feedback_s=BOTH_PATHS_DELAY_S))
         yield OneProcessRun(json.loads(done.stdout), log, cfg)
     finally:
         vcan_down(channel)
@@ -135,8 +147,9 @@ def test_one_process_with_both_paths_delayed_holds_as_virtual_time_does(
     assert virtual.stabilized
     assert s["ise"] < MAX_ISE_RATIO * virtual.ise, (s["ise"], virtual.ise)
     loop = s["loop_delay"]
-    assert abs(loop["command"]["median_s"] - DELAY_S) < 1e-3
-    assert abs(loop["feedback"]["median_s"] - DELAY_S) < 2e-3  # TPDOs queue behind each other
+    assert abs(loop["command"]["median_s"] - BOTH_PATHS_DELAY_S) < 1e-3
+    # TPDOs queue behind each other
+    assert abs(loop["feedback"]["median_s"] - BOTH_PATHS_DELAY_S) < 2e-3
 
 
 def test_one_process_keeps_the_control_period(both_delayed: OneProcessRun) -> None:
