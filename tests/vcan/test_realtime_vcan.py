@@ -48,8 +48,9 @@ DELAY_S = 0.010
 #: The one-process run's netem delay on each path. LQR's delay margin is 31 ms of total loop
 #: delay (rig.control.delay_margin): 10 ms on each path left about 10 ms of it to the guest's
 #: stalls, and a host that keeps stalling the guest costs such a loop its margin
-#: (benchmarks/bench_host_stalls.py, the host's CPUs taken 10 ms in every 50 ms: 10 / 10 ms
-#: held at up to 1.80x the ISE of virtual time, 5 / 5 ms at 1.000-1.009x). This run judges
+#: (benchmarks/bench_host_stalls.py, the host's CPUs taken 10 ms in every 50 ms, two sets of
+#: 5 runs: 10 / 10 ms held at 1.01-1.08x and 1.04-1.80x the ISE of virtual time, 5 / 5 ms at
+#: 1.00-1.01x both times). This run judges
 #: timekeeping and agreement with virtual time, not the margin (cosim.studies.delay_limits).
 BOTH_PATHS_DELAY_S = 0.005
 COMMAND_ID = 0x201
