@@ -50,8 +50,8 @@ DELAY_S = 0.010
 #: stalls, and a host that keeps stalling the guest costs such a loop its margin
 #: (benchmarks/bench_host_stalls.py, the host's CPUs taken 10 ms in every 50 ms, two sets of
 #: 5 runs: 10 / 10 ms held at 1.01-1.08x and 1.04-1.80x the ISE of virtual time, 5 / 5 ms at
-#: 1.00-1.01x both times). This run judges
-#: timekeeping and agreement with virtual time, not the margin (cosim.studies.delay_limits).
+#: 1.00-1.01x both times). This run judges timekeeping and agreement with virtual time, not
+#: the margin (cosim.studies.delay_limits).
 BOTH_PATHS_DELAY_S = 0.005
 COMMAND_ID = 0x201
 REPO = Path(__file__).resolve().parents[2]
@@ -143,7 +143,13 @@ def both_delayed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[OneProces
 def test_one_process_with_both_paths_delayed_holds_as_virtual_time_does(
         both_delayed: OneProcessRun, tmp_path: Path) -> None:
     s = both_delayed.summary
-    assert s["stabilized"] and not s["fell"], (s["controller"], s["drive"], s["realtime"])
+    pacing = s["realtime"]["both"]["pacing"]
+    # what a failure needs said in one line (pytest shortens a long repr): why it ended
+    assert s["stabilized"] and not s["fell"], (
+        f"{s['stop_reason']} at {s['fall_time_s']} s; safe stops "
+        f"{s['safety'].get('safe_stops')}; {s['controller']['syncs_skipped']} SYNCs skipped; "
+        f"overruns {pacing['overrun_causes']}, the worst "
+        f"{pacing['lateness']['max_s'] * 1e3:.1f} ms late")
     virtual = run_episode(both_delayed.cfg)
     assert virtual.stabilized
     assert s["ise"] < MAX_ISE_RATIO * virtual.ise, (s["ise"], virtual.ise)
