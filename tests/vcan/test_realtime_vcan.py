@@ -68,10 +68,11 @@ MAX_ISE_RATIO = 1.5
 #: the host did not run it); at the default 2-3 periods such a stall stops the drive safely, as
 #: it should (tests/vcan/test_faults_vcan.py judges those reactions). At 10 periods a 50 ms
 #: stall still did: the drive's RPDO1 watch saw 10.7 periods without a command, quick-stopped
-#: and the pendulum fell (1 of 24 one-process runs; this run's CI failures, whose logs are
-#: gone, fell in their first 2-3 s after stalls too). These runs judge holding, timing and
-#: the logs, so their supervision rides out the guest's stalls: in virtual time, one 30-80 ms
-#: silence of the controller is held at 20 periods; at 10, 40 ms and more end in a fall.
+#: and the pendulum fell (2 of 26 one-process runs fell, that one the run whose log was kept;
+#: this run's CI failures, logs gone, fell in their first 2-3 s too). These runs judge
+#: holding, timing and the logs, so their supervision rides out the guest's stalls: in virtual
+#: time, one 30-80 ms silence of the controller is held at 20 periods; at 10, 40 ms and more
+#: end in a fall.
 SUPERVISION_PERIODS = 20
 _WIDE = {"feedback_timeout_periods": SUPERVISION_PERIODS,
          "rpdo_timeout_periods": SUPERVISION_PERIODS, "sync_timeout_periods": SUPERVISION_PERIODS}
