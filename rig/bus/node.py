@@ -7,11 +7,11 @@ Call sequence, enforced by both runners::
 
     node.attach(port)            # once, before anything else
     node.start(now_ns)           # once; may send frames and arm timers
-    node.deliver(frame, now_ns)  # for each received frame whose key is in node.accepts
+    deliver_frame(node, frame, now_ns)  # each received frame whose key is in node.accepts
     node.on_timer(tag, now_ns)   # when a timer armed with port.arm_timer fires
     node.stop(now_ns)            # once, at the end of the run (no frames after it)
 
-All times are integer nanoseconds on the run's clock. ``deliver`` is the template method the
+All times are integer nanoseconds on the run's clock. :func:`deliver_frame` is the template the
 runners call: it refuses remote (RTR) frames, calls ``on_frame``, and turns a
 :class:`~rig.errors.ProtocolError` from it (a malformed or forged frame) into a rejection that
 is counted by reason, logged as an event and answered by ``on_rejected``. No frame ends a
@@ -125,11 +125,6 @@ class Node:
 
     def start(self, now_ns: int) -> None:
         """Called once at the start of the run."""
-
-    def deliver(self, frame: Frame, now_ns: int) -> None:
-        """Hand over an accepted frame (:func:`deliver_frame`); subclasses override
-        ``on_frame``."""
-        deliver_frame(self, frame, now_ns)
 
     def on_frame(self, frame: Frame, now_ns: int) -> None:
         """A frame with a key in ``accepts`` arrived. Raise ProtocolError to refuse it."""
