@@ -447,9 +447,37 @@ def test_two_processes_share_the_faults(two_sides: RealtimeRun) -> None:
     assert {e["sender"] for e in events if e["kind"] == "duplicate"} == {"encoder_lower"}
     assert counted["babble"] == 40  # 100/s for 0.4 s: from one side, not both
     start = run.began("silence")
-    stop = _first_stop(run, "drive", start)
+    limit = CONSUMER_NS + 2 * PERIOD_NS
+    stop, since = _drive_answer_to_silence(run, start, limit)
     assert stop["cause"] in ("SYNC lost", "RPDO1 lost"), stop
-    assert stop["t_ns"] - start <= CONSUMER_NS + 2 * PERIOD_NS, stop
-    rx = next(rx for rx, cob, _ in _emcys(run.frames, start) if cob == 0x081)
-    assert rx - start <= CONSUMER_NS + 2 * PERIOD_NS + WIRE_MARGIN_NS, (rx - start) / 1e6
+    assert stop["t_ns"] - since <= limit, (stop, since, _stalls(run))
+    rx = next(rx for rx, cob, _ in _emcys(run.frames, stop["t_ns"]) if cob == 0x081)
+    assert rx - since <= limit + WIRE_MARGIN_NS, (rx - since) / 1e6
+    # and the torque stays off while the controller is silent (0.2 s)
+    forces = {m["force_n"] for t, m in read_topic(run.log, "/plant/state")
+              if start + limit <= t <= start + 200_000_000}
+    assert forces == {0.0}, forces
     assert run.summary["safety"]["forged_commands"] == 0
+
+
+def _drive_answer_to_silence(run: FaultRun, start: int, limit: int
+                             ) -> tuple[dict[str, Any], int]:
+    """The drive's safe stop that answers the controller's silence from ``start`` (run ns),
+    and when the silence it answered began.
+
+    As a rule its first stop after ``start``, answering from ``start``. A stall of the control
+    side just before the silence is a silence too, and the drive's watches answer it: stopped
+    then, with the torque off when the fault begins and no RPDO1 to re-arm its watches after
+    it (the controller is silent from ``start``), the drive has nothing left to answer (seen
+    in CI: no stop in the window, the next one 0.95 s later). That stop answered the silence
+    since the last frame its watch saw (its ``since_ns``), and is judged by the same bounds."""
+    stops = run.summary["safety"]["safe_stops"].get("drive", [])
+    after = [s for s in stops if s["t_ns"] >= start]
+    if after and after[0]["t_ns"] - start <= limit:
+        return after[0], start
+    before = [s for s in stops if s["t_ns"] < start]
+    first = next((m["force_n"] for t, m in read_topic(run.log, "/plant/state") if t >= start),
+                 None)
+    assert before and first == 0.0, (f"the drive did not stop within {limit / 1e6:.0f} ms of "
+                                     f"the silence, nor before it: {stops}; {_stalls(run)}")
+    return before[-1], before[-1]["since_ns"]
